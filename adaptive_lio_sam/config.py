@@ -1,0 +1,535 @@
+"""The one typed configuration of adaptive_lio_sam.
+
+Parameter names are LIO-SAM's (``pointCloudTopic``, ``N_SCAN``, ``mappingProcessInterval``...),
+so that a LIO-SAM ``params.yaml`` reads unchanged; this project's additions live in nested
+sections (``interval_policy.adaptive.alpha``), which ROS 2 flattens into dotted names.
+
+The same :class:`Params` is built by every node (from its declared ROS parameters, see
+:func:`adaptive_lio_sam.ros_params.declare_params`) and by every offline tool (from YAML files,
+:func:`load_params`), and is validated once, here, with messages that name the parameter.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence, get_type_hints
+
+import yaml
+
+__all__ = [
+    "ConfigError",
+    "Params",
+    "IntervalPolicyParams",
+    "ThresholdPolicyParams",
+    "AdaptivePolicyParams",
+    "BudgetPolicyParams",
+    "load_params",
+    "params_from_flat",
+    "flatten_params",
+    "parse_override",
+    "read_param_yaml",
+    "write_params_yaml",
+    "default_config_dir",
+    "POLICY_TYPES",
+    "SENSOR_TYPES",
+]
+
+POLICY_TYPES = ("static", "threshold", "adaptive", "budget")
+SENSOR_TYPES = ("velodyne", "ouster", "livox")
+RATE_NORMALIZATIONS = ("none", "running_scale")
+
+
+class ConfigError(ValueError):
+    """A parameter has an invalid value; the message names the parameter and what to do."""
+
+
+def _p(default: Any, doc: str, **kw: Any) -> Any:
+    if isinstance(default, list):
+        return field(default_factory=lambda: list(default), metadata={"doc": doc, **kw})
+    return field(default=default, metadata={"doc": doc, **kw})
+
+
+# --------------------------------------------------------------------------------------------
+# Interval policy (this project's addition; thesis chapter 3)
+# --------------------------------------------------------------------------------------------
+@dataclass
+class ThresholdPolicyParams:
+    """Thesis eq. 3.6 / 4.2 in the meaning of its figures 4.4-4.5 (see README)."""
+
+    short_interval: float = _p(0.1, "s, interval while the pose uncertainty grows (k_short)")
+    long_interval: float = _p(2.0, "s, interval while the pose uncertainty shrinks (k_long)")
+    p1: float = _p(0.0, "m^2/s, threshold on the rate of trPCov")
+    p2: float = _p(0.0, "rad^2/s, threshold on the rate of trOCov")
+    combine: str = _p("or", "'or' (thesis) or 'and': how the two rate conditions combine")
+
+
+@dataclass
+class AdaptivePolicyParams:
+    """Thesis eq. 3.19-3.21: a sigmoid of the weighted covariance rates."""
+
+    min_interval: float = _p(0.1, "s, I_min")
+    max_interval: float = _p(2.0, "s, I_max")
+    alpha: float = _p(0.4, "sigmoid steepness")
+    beta: float = _p(2.0, "sigmoid offset")
+    lambda_p: float = _p(1.0, "scale of the trPCov rate (lambda_P)")
+    lambda_o: float = _p(1.0, "scale of the trOCov rate (lambda_O)")
+    w_p: float = _p(0.5, "weight of the position term (w_P); w_P + w_O = 1")
+    w_o: float = _p(0.5, "weight of the orientation term (w_O); w_P + w_O = 1")
+    rate_normalization: str = _p(
+        "running_scale",
+        "'none' (raw rates, thesis) or 'running_scale' (rates divided by their running RMS)",
+    )
+    normalization_window: int = _p(50, "covariance updates in the running scale's window")
+
+
+@dataclass
+class BudgetPolicyParams:
+    """Caps mapping compute at a share of one core around any other policy."""
+
+    wrapped: str = _p("adaptive", "policy whose interval is capped: static, threshold or adaptive")
+    cpu_share: float = _p(0.3, "target share of one core spent in mapping cycles (0..1]")
+    window: int = _p(20, "mapping cycles in the cost average")
+
+
+@dataclass
+class IntervalPolicyParams:
+    type: str = _p("static", "static | threshold | adaptive | budget")
+    threshold: ThresholdPolicyParams = field(default_factory=ThresholdPolicyParams)
+    adaptive: AdaptivePolicyParams = field(default_factory=AdaptivePolicyParams)
+    budget: BudgetPolicyParams = field(default_factory=BudgetPolicyParams)
+
+
+# --------------------------------------------------------------------------------------------
+# LIO-SAM's parameters (defaults: its ROS 1 params.yaml for the public park bag)
+# --------------------------------------------------------------------------------------------
+@dataclass
+class Params:
+    # Topics
+    pointCloudTopic: str = _p("points_raw", "raw point cloud (sensor_msgs/PointCloud2)")
+    imuTopic: str = _p("imu_raw", "IMU (sensor_msgs/Imu)")
+    odomTopic: str = _p("odometry/imu", "IMU-rate odometry published by imu_preintegration")
+    gpsTopic: str = _p("gps/fix", "GPS (sensor_msgs/NavSatFix, converted to local ENU here)")
+
+    # Frames
+    lidarFrame: str = _p("base_link", "frame of the lidar")
+    baselinkFrame: str = _p("base_link", "frame of the robot body")
+    odometryFrame: str = _p("odom", "odometry frame")
+    mapFrame: str = _p("map", "map frame")
+
+    # GPS
+    useImuHeadingInitialization: bool = _p(True, "start with the IMU's heading (needed with GPS)")
+    useGpsElevation: bool = _p(False, "use the GPS altitude in the GPS factor")
+    gpsCovThreshold: float = _p(2.0, "m^2, GPS fixes with a larger variance are not used")
+    poseCovThreshold: float = _p(25.0, "m^2, add GPS factors only above this pose variance")
+
+    # Export
+    savePCD: bool = _p(True, "write maps and trajectories when the node shuts down")
+    savePCDDirectory: str = _p("", "folder for save_map and the shutdown files ('' = ./lio_sam_map)")
+    saveMapResolution: float = _p(0.0, "m, voxel size of saved maps (0 = keep every point)")
+
+    # Sensor
+    sensor: str = _p("velodyne", "velodyne | ouster | livox")
+    N_SCAN: int = _p(16, "number of lidar rings")
+    Horizon_SCAN: int = _p(1800, "columns of the range image")
+    downsampleRate: int = _p(1, "keep every n-th ring")
+    lidarMinRange: float = _p(1.0, "m, nearer points are dropped")
+    lidarMaxRange: float = _p(1000.0, "m, farther points are dropped")
+
+    # IMU
+    imuAccNoise: float = _p(3.9939570888238808e-03, "accelerometer white noise, m/s^2/sqrt(Hz)")
+    imuGyrNoise: float = _p(1.5636343949698187e-03, "gyroscope white noise, rad/s/sqrt(Hz)")
+    imuAccBiasN: float = _p(6.4356659353532566e-05, "accelerometer bias random walk")
+    imuGyrBiasN: float = _p(3.5640318696367613e-05, "gyroscope bias random walk")
+    imuGravity: float = _p(9.80511, "m/s^2")
+    imuRPYWeight: float = _p(0.01, "weight of the IMU roll/pitch in the scan-to-map result")
+
+    # Extrinsics (LIO-SAM conventions, see README "IMU extrinsics")
+    extrinsicTrans: list[float] = _p([0.0, 0.0, 0.0], "lidar <- IMU translation")
+    extrinsicRot: list[float] = _p(
+        [-1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0],
+        "row-major 3x3: acc_lidar = extrinsicRot * acc_imu (also the gyro)",
+    )
+    extrinsicRPY: list[float] = _p(
+        [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        "row-major 3x3: q_lidar = q_imu * inverse(quaternion(extrinsicRPY)) for the orientation",
+    )
+
+    # Features
+    edgeThreshold: float = _p(1.0, "curvature above which a point may be an edge")
+    surfThreshold: float = _p(0.1, "curvature below which a point may be a surface")
+    edgeFeatureMinValidNum: int = _p(10, "fewer edge points: scan-to-map skipped")
+    surfFeatureMinValidNum: int = _p(100, "fewer surface points: scan-to-map skipped")
+
+    # Voxel filters
+    odometrySurfLeafSize: float = _p(0.4, "m, surface features of a scan")
+    mappingCornerLeafSize: float = _p(0.2, "m, edge features of the local map")
+    mappingSurfLeafSize: float = _p(0.4, "m, surface features of the local map")
+
+    # Motion constraint (for 2D robots)
+    z_tollerance: float = _p(1000.0, "m, |z| bound of the pose (LIO-SAM's spelling)")
+    rotation_tollerance: float = _p(1000.0, "rad, |roll|, |pitch| bound (LIO-SAM's spelling)")
+
+    # CPU
+    numberOfCores: int = _p(1, "accepted for compatibility; the Python core is single-threaded")
+    mappingProcessInterval: float = _p(0.15, "s, minimum time between two mapping cycles (static policy)")
+
+    # Surrounding map
+    surroundingkeyframeAddingDistThreshold: float = _p(1.0, "m, keyframe when moved this far")
+    surroundingkeyframeAddingAngleThreshold: float = _p(0.2, "rad, keyframe when turned this far")
+    surroundingKeyframeDensity: float = _p(2.0, "m, spacing of keyframes in the local map")
+    surroundingKeyframeSearchRadius: float = _p(50.0, "m, radius of the local map")
+
+    # Loop closure
+    loopClosureEnableFlag: bool = _p(True, "detect loops and add loop factors")
+    loopClosureFrequency: float = _p(1.0, "Hz, loop detection rate")
+    surroundingKeyframeSize: int = _p(50, "recent keyframes always in the local map")
+    historyKeyframeSearchRadius: float = _p(15.0, "m, loop candidates within this distance")
+    historyKeyframeSearchTimeDiff: float = _p(30.0, "s, loop candidates older than this")
+    historyKeyframeSearchNum: int = _p(25, "keyframes fused into the loop candidate's submap")
+    historyKeyframeFitnessScore: float = _p(0.3, "m^2, ICP fitness needed to accept a loop")
+
+    # Visualization
+    globalMapVisualizationSearchRadius: float = _p(1000.0, "m, radius of the published global map")
+    globalMapVisualizationPoseDensity: float = _p(10.0, "m, keyframe spacing of the global map")
+    globalMapVisualizationLeafSize: float = _p(1.0, "m, voxel size of the global map")
+
+    # This project
+    interval_policy: IntervalPolicyParams = field(default_factory=IntervalPolicyParams)
+
+    # ----------------------------------------------------------------------------------------
+    def validate(self) -> "Params":
+        """Coerce types and reject inconsistent values; returns self."""
+        _coerce_dataclass(self, "")
+        errors = list(_validation_errors(self))
+        if errors:
+            raise ConfigError("invalid parameters:\n  - " + "\n  - ".join(errors))
+        return self
+
+    # Convenience views used by the core (numpy kept out of the dataclass fields)
+    @property
+    def extrinsic_rot(self):  # noqa: ANN201 - numpy array
+        import numpy as np
+
+        return np.asarray(self.extrinsicRot, dtype=float).reshape(3, 3)
+
+    @property
+    def extrinsic_rpy(self):  # noqa: ANN201
+        import numpy as np
+
+        return np.asarray(self.extrinsicRPY, dtype=float).reshape(3, 3)
+
+    @property
+    def extrinsic_trans(self):  # noqa: ANN201
+        import numpy as np
+
+        return np.asarray(self.extrinsicTrans, dtype=float).reshape(3)
+
+
+# --------------------------------------------------------------------------------------------
+# Validation
+# --------------------------------------------------------------------------------------------
+def _validation_errors(p: Params) -> Iterable[str]:
+    def positive(name: str, value: float) -> Iterable[str]:
+        if not (value > 0 and math.isfinite(value)):
+            yield f"{name} = {value!r}: must be a positive number"
+
+    if p.sensor not in SENSOR_TYPES:
+        yield f"sensor = {p.sensor!r}: must be one of {', '.join(SENSOR_TYPES)}"
+    for name in ("N_SCAN", "Horizon_SCAN", "downsampleRate"):
+        if getattr(p, name) < 1:
+            yield f"{name} = {getattr(p, name)!r}: must be >= 1"
+    if p.downsampleRate >= 1 and p.N_SCAN % p.downsampleRate != 0:
+        yield f"downsampleRate = {p.downsampleRate}: must divide N_SCAN = {p.N_SCAN}"
+    if not (0.0 <= p.lidarMinRange < p.lidarMaxRange):
+        yield (f"lidarMinRange = {p.lidarMinRange}, lidarMaxRange = {p.lidarMaxRange}: "
+               "need 0 <= lidarMinRange < lidarMaxRange")
+    for name in ("imuAccNoise", "imuGyrNoise", "imuAccBiasN", "imuGyrBiasN", "imuGravity"):
+        yield from positive(name, getattr(p, name))
+    for name, n in (("extrinsicTrans", 3), ("extrinsicRot", 9), ("extrinsicRPY", 9)):
+        value = getattr(p, name)
+        if len(value) != n:
+            yield f"{name} has {len(value)} values: needs {n} (row-major)"
+    for name in ("extrinsicRot", "extrinsicRPY"):
+        value = getattr(p, name)
+        if len(value) == 9:
+            m = [value[0:3], value[3:6], value[6:9]]
+            mtm = [[sum(m[k][i] * m[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+            off = max(abs(mtm[i][j] - (1.0 if i == j else 0.0)) for i in range(3) for j in range(3))
+            if off > 1e-3:
+                yield f"{name} is not a rotation matrix (R^T R differs from I by {off:.3g})"
+    for name in ("odometrySurfLeafSize", "mappingCornerLeafSize", "mappingSurfLeafSize",
+                 "surroundingKeyframeDensity", "surroundingKeyframeSearchRadius",
+                 "mappingProcessInterval", "loopClosureFrequency",
+                 "historyKeyframeSearchRadius", "historyKeyframeFitnessScore",
+                 "globalMapVisualizationLeafSize", "globalMapVisualizationPoseDensity"):
+        yield from positive(name, getattr(p, name))
+    if p.saveMapResolution < 0:
+        yield f"saveMapResolution = {p.saveMapResolution}: must be >= 0 (0 keeps every point)"
+    for name in ("edgeFeatureMinValidNum", "surfFeatureMinValidNum", "surroundingKeyframeSize",
+                 "historyKeyframeSearchNum"):
+        if getattr(p, name) < 0:
+            yield f"{name} = {getattr(p, name)}: must be >= 0"
+    yield from _policy_errors(p.interval_policy)
+
+
+def _policy_errors(ip: IntervalPolicyParams) -> Iterable[str]:
+    pre = "interval_policy"
+    if ip.type not in POLICY_TYPES:
+        yield f"{pre}.type = {ip.type!r}: unknown policy, use one of {', '.join(POLICY_TYPES)}"
+    t = ip.threshold
+    for name in ("short_interval", "long_interval"):
+        if not getattr(t, name) > 0:
+            yield f"{pre}.threshold.{name} = {getattr(t, name)}: must be > 0 s"
+    if t.short_interval > t.long_interval:
+        yield (f"{pre}.threshold.short_interval = {t.short_interval} > long_interval = "
+               f"{t.long_interval}: the intervals are inverted")
+    if t.combine not in ("or", "and"):
+        yield f"{pre}.threshold.combine = {t.combine!r}: must be 'or' or 'and'"
+    a = ip.adaptive
+    if not a.min_interval > 0:
+        yield f"{pre}.adaptive.min_interval = {a.min_interval}: must be > 0 s"
+    if a.min_interval > a.max_interval:
+        yield (f"{pre}.adaptive.min_interval = {a.min_interval} > max_interval = "
+               f"{a.max_interval}: the intervals are inverted")
+    if abs(a.w_p + a.w_o - 1.0) > 1e-6:
+        yield f"{pre}.adaptive.w_p + w_o = {a.w_p + a.w_o:.6g}: the weights must sum to 1 (eq. 3.21)"
+    if a.w_p < 0 or a.w_o < 0:
+        yield f"{pre}.adaptive.w_p / w_o must not be negative"
+    if a.rate_normalization not in RATE_NORMALIZATIONS:
+        yield (f"{pre}.adaptive.rate_normalization = {a.rate_normalization!r}: use one of "
+               f"{', '.join(RATE_NORMALIZATIONS)}")
+    if a.normalization_window < 2:
+        yield f"{pre}.adaptive.normalization_window = {a.normalization_window}: must be >= 2"
+    b = ip.budget
+    if b.wrapped not in ("static", "threshold", "adaptive"):
+        yield f"{pre}.budget.wrapped = {b.wrapped!r}: must be static, threshold or adaptive"
+    if not (0.0 < b.cpu_share <= 1.0):
+        yield f"{pre}.budget.cpu_share = {b.cpu_share}: must be in (0, 1]"
+    if b.window < 1:
+        yield f"{pre}.budget.window = {b.window}: must be >= 1"
+
+
+# --------------------------------------------------------------------------------------------
+# Type coercion: ROS and YAML hand us ints for floats, strings for bools and so on
+# --------------------------------------------------------------------------------------------
+def _coerce_value(name: str, value: Any, typ: Any) -> Any:
+    try:
+        if typ is bool:
+            if isinstance(value, str):
+                low = value.strip().lower()
+                if low in ("true", "1", "yes", "on"):
+                    return True
+                if low in ("false", "0", "no", "off"):
+                    return False
+                raise ValueError
+            if isinstance(value, (bool, int)):
+                return bool(value)
+            raise ValueError
+        if typ is int:
+            if isinstance(value, bool):
+                raise ValueError
+            if isinstance(value, float) and not value.is_integer():
+                raise ValueError
+            return int(value)
+        if typ is float:
+            if isinstance(value, bool):
+                raise ValueError
+            return float(value)
+        if typ is str:
+            if isinstance(value, (list, dict)):
+                raise ValueError
+            return str(value)
+        if typ == list[float]:
+            if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) and not hasattr(value, "__iter__"):
+                raise ValueError
+            return [float(v) for v in value]
+    except (TypeError, ValueError):
+        pass
+    else:
+        return value
+    tname = getattr(typ, "__name__", str(typ))
+    raise ConfigError(f"{name} = {value!r}: expected {tname}")
+
+
+def _coerce_dataclass(obj: Any, prefix: str) -> None:
+    hints = get_type_hints(type(obj))
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        typ = hints[f.name]
+        if dataclasses.is_dataclass(typ):
+            if not isinstance(value, typ):
+                raise ConfigError(f"{prefix}{f.name}: expected a section, got {value!r}")
+            _coerce_dataclass(value, f"{prefix}{f.name}.")
+        else:
+            setattr(obj, f.name, _coerce_value(prefix + f.name, value, typ))
+
+
+# --------------------------------------------------------------------------------------------
+# Flat (dotted) views, as ROS 2 parameters see them
+# --------------------------------------------------------------------------------------------
+def flatten_params(p: Any, prefix: str = "") -> dict[str, Any]:
+    """``{"N_SCAN": 16, ..., "interval_policy.adaptive.alpha": 0.4}``."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(p):
+        value = getattr(p, f.name)
+        if dataclasses.is_dataclass(value):
+            out.update(flatten_params(value, f"{prefix}{f.name}."))
+        else:
+            out[prefix + f.name] = list(value) if isinstance(value, list) else value
+    return out
+
+
+def param_docs(p: Any = None, prefix: str = "") -> dict[str, str]:
+    """Dotted parameter name -> one-line description (for descriptors and the README)."""
+    p = Params() if p is None else p
+    out: dict[str, str] = {}
+    for f in dataclasses.fields(p):
+        value = getattr(p, f.name)
+        if dataclasses.is_dataclass(value):
+            out.update(param_docs(value, f"{prefix}{f.name}."))
+        else:
+            out[prefix + f.name] = f.metadata.get("doc", "")
+    return out
+
+
+def params_from_flat(values: Mapping[str, Any], *, strict: bool = True) -> Params:
+    """Build and validate :class:`Params` from dotted names; unknown names are an error
+    (with a suggestion) when ``strict``."""
+    p = Params()
+    known = flatten_params(p)
+    unknown = [k for k in values if k not in known]
+    if unknown and strict:
+        hints = []
+        for k in unknown:
+            close = difflib.get_close_matches(k, known, n=1)
+            hints.append(f"{k!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+        raise ConfigError("unknown parameter(s): " + ", ".join(hints))
+    for key, value in values.items():
+        if key not in known:
+            continue
+        target = p
+        *sections, leaf = key.split(".")
+        for s in sections:
+            target = getattr(target, s)
+        setattr(target, leaf, value)
+    return p.validate()
+
+
+# --------------------------------------------------------------------------------------------
+# YAML files in the ROS 2 parameter format
+# --------------------------------------------------------------------------------------------
+def _flatten_mapping(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, Mapping):
+            out.update(_flatten_mapping(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def read_param_yaml(path: str | Path, node_name: str | None = None) -> dict[str, Any]:
+    """Dotted parameters of a ROS 2 parameter file.
+
+    Takes the ``ros__parameters`` of the wildcard entries (``/**``, ``**``) and of ``node_name``
+    when given (node-specific entries win). A plain mapping without ``ros__parameters`` is read
+    as parameters too, and so is LIO-SAM's ROS 1 layout (``lio_sam: {...}``).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read parameter file {path}: {exc.strerror}") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path} is not valid YAML: {exc}") from None
+    if doc is None:
+        return {}
+    if not isinstance(doc, Mapping):
+        raise ConfigError(f"{path}: expected a mapping of node names to ros__parameters")
+    blocks: list[tuple[int, Mapping[str, Any]]] = []
+    for key, value in doc.items():
+        if isinstance(value, Mapping) and "ros__parameters" in value:
+            name = str(key).lstrip("/")
+            if name in ("**", "*"):
+                blocks.append((0, value["ros__parameters"] or {}))
+            elif node_name is not None and name.split("/")[-1] == node_name:
+                blocks.append((1, value["ros__parameters"] or {}))
+            elif node_name is None:
+                blocks.append((0, value["ros__parameters"] or {}))
+    if not blocks:
+        # ROS 1 LIO-SAM layout, or a bare mapping
+        if set(doc) == {"lio_sam"} and isinstance(doc["lio_sam"], Mapping):
+            return _flatten_mapping(doc["lio_sam"])
+        return _flatten_mapping(doc)
+    out: dict[str, Any] = {}
+    for _, block in sorted(blocks, key=lambda b: b[0]):
+        if not isinstance(block, Mapping):
+            raise ConfigError(f"{path}: ros__parameters must be a mapping")
+        out.update(_flatten_mapping(block))
+    return out
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"name:=value"`` (the ROS ``-p`` syntax); the value is read as YAML, like ROS does."""
+    if ":=" not in text:
+        raise ConfigError(f"override {text!r}: expected name:=value")
+    name, raw = text.split(":=", 1)
+    name = name.strip()
+    if not name:
+        raise ConfigError(f"override {text!r}: the parameter name is empty")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return name, value
+
+
+def load_params(
+    paths: Sequence[str | Path] = (),
+    overrides: Sequence[str] | Mapping[str, Any] = (),
+    *,
+    node_name: str | None = None,
+    strict: bool = True,
+) -> Params:
+    """Defaults, then each YAML file in order, then ``-p`` style overrides; validated."""
+    values: dict[str, Any] = {}
+    for path in paths:
+        values.update(read_param_yaml(path, node_name))
+    if isinstance(overrides, Mapping):
+        values.update(overrides)
+    else:
+        for text in overrides:
+            k, v = parse_override(text)
+            values[k] = v
+    return params_from_flat(values, strict=strict)
+
+
+def write_params_yaml(p: Params, path: str | Path) -> None:
+    """Effective parameters as a ROS 2 parameter file (``/**: ros__parameters: ...``)."""
+    nested: dict[str, Any] = {}
+    for key, value in flatten_params(p).items():
+        target = nested
+        *sections, leaf = key.split(".")
+        for s in sections:
+            target = target.setdefault(s, {})
+        target[leaf] = value
+    Path(path).write_text(yaml.safe_dump({"/**": {"ros__parameters": nested}}, sort_keys=False))
+
+
+def default_config_dir() -> Path:
+    """The package's ``config/`` folder: the ament share directory when installed, else the
+    source tree's."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        share = Path(get_package_share_directory("adaptive_lio_sam")) / "config"
+        if share.is_dir():
+            return share
+    except Exception:  # noqa: BLE001 - ament_index raises several types when not installed
+        pass
+    return Path(__file__).resolve().parent.parent / "config"

@@ -1,0 +1,157 @@
+"""What every node shares: parameter declaration into the typed config, QoS profiles, scan
+status reports, and the ``main()`` wrapper (clean exit on Ctrl-C / SIGTERM, clear message on a
+bad configuration)."""
+from __future__ import annotations
+
+import os
+import sys
+from typing import Callable, Sequence
+
+# DDS discovery stays on this machine unless the user asks otherwise (env.sh sets it too).
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import (  # noqa: E402
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+
+from ..config import ConfigError, Params, flatten_params, param_docs, params_from_flat  # noqa: E402
+from ..conversions import make_header  # noqa: E402
+
+__all__ = [
+    "declare_params",
+    "run_node",
+    "ScanStatusReporter",
+    "QOS_SENSOR",
+    "QOS_IMU",
+    "QOS_INTERNAL",
+    "QOS_LATCHED",
+    "SCAN_STATUS_TOPIC",
+]
+
+# Sensor input: best effort is compatible with every publisher (drivers and the bag player);
+# the 16 MB shared-memory segment of config/fastdds_shm.xml keeps large clouds loss-free.
+QOS_SENSOR = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+                        reliability=ReliabilityPolicy.BEST_EFFORT)
+# LIO-SAM keeps 2000 IMU messages: a slow subscriber with a short queue loses IMU data.
+QOS_IMU = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
+                     reliability=ReliabilityPolicy.BEST_EFFORT)
+# Between our own nodes: reliable with room, so that nothing is lost in transport; a stage
+# that cannot keep up drops explicitly and reports it (ScanStatusReporter).
+QOS_INTERNAL = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
+                          reliability=ReliabilityPolicy.RELIABLE)
+# Maps and paths that a viewer started later should still receive.
+QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+SCAN_STATUS_TOPIC = "lio_sam/scan_status"
+
+
+def declare_params(node: Node) -> Params:
+    """Declare every parameter of :class:`Params` on ``node`` (dotted names for sections) and
+    return the validated config. Raises ConfigError naming the bad parameter."""
+    defaults = flatten_params(Params())
+    docs = param_docs()
+    for name, default in defaults.items():
+        # dynamic typing: LIO-SAM files write `lidarMinRange: 1` or `extrinsicRot: [-1, 0, ...]`
+        # as integers; the typed config coerces instead of rclpy rejecting the file.
+        node.declare_parameter(name, default, ParameterDescriptor(
+            name=name, description=docs.get(name, ""), dynamic_typing=True))
+    values = {name: node.get_parameter(name).value for name in defaults}
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    unknown = sorted(set(overrides) - set(defaults) - {"use_sim_time"})
+    if unknown:
+        node.get_logger().warning(
+            "ignoring unknown parameter(s) " + ", ".join(unknown) + " (typo? see config/params.yaml)")
+    params = params_from_flat(values)
+
+    def _reject_changes(changes) -> SetParametersResult:  # noqa: ANN001
+        bad = [c.name for c in changes if c.name in defaults]
+        if bad:
+            return SetParametersResult(
+                successful=False,
+                reason=f"{', '.join(bad)}: read once at start; restart the node to change it")
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(_reject_changes)
+    return params
+
+
+class ScanStatusReporter:
+    """Publishes what happened to each scan on ``lio_sam/scan_status`` so that every scan is
+    accounted for (processed, skipped by the mapping gate, or dropped with a reason) and the
+    lossless bag player knows when the pipeline is done with a scan."""
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+        self._pub = node.create_publisher(DiagnosticArray, SCAN_STATUS_TOPIC,
+                                          QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE))
+        self.counts: dict[str, int] = {}
+
+    def report(self, stamp_ns: int, outcome: str, *, reason: str = "", terminal: bool = False,
+               level: int = DiagnosticStatus.OK, **values: object) -> None:
+        """``terminal`` marks the end of the scan's way through the pipeline."""
+        self.counts[outcome] = self.counts.get(outcome, 0) + 1
+        msg = DiagnosticArray()
+        msg.header = make_header(stamp_ns, "")
+        kv = [KeyValue(key="terminal", value="1" if terminal else "0"),
+              KeyValue(key="reason", value=reason)]
+        kv += [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+        msg.status = [DiagnosticStatus(level=level, name=self._node.get_name(), message=outcome,
+                                       values=kv)]
+        self._pub.publish(msg)
+
+
+def _make_executor():  # noqa: ANN202
+    # EventsExecutor used 4-5x less CPU than SingleThreadedExecutor for 200 Hz IMU traffic
+    try:
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    except Exception:  # noqa: BLE001 - older rclpy
+        return SingleThreadedExecutor()
+
+
+def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None,
+             *, prog: str = "node") -> int:
+    """Create, spin and tear down one node. A node with an ``on_shutdown()`` method gets it
+    called after spinning stops (Ctrl-C, SIGTERM, or rclpy shutdown), so that results are saved;
+    returns the process exit code."""
+    rclpy.init(args=list(args) if args is not None else None)
+    node = None
+    code = 0
+    try:
+        node = make_node()
+    except ConfigError as exc:
+        print(f"[{prog}] configuration error: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = _make_executor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        hook = getattr(node, "on_shutdown", None)
+        if hook is not None:
+            try:
+                hook()
+            except Exception as exc:  # noqa: BLE001 - report, never lose the exit path
+                print(f"[{prog}] error while saving at shutdown: {exc!r}", file=sys.stderr)
+                code = 1
+        try:
+            executor.shutdown()
+        except Exception:  # noqa: BLE001
+            pass
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code

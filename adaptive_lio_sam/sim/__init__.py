@@ -1,0 +1,1 @@
+"""Synthetic LiDAR + IMU + GPS bags with exact ground truth (raycast worlds)."""

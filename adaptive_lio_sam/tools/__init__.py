@@ -1,0 +1,1 @@
+"""Command-line tools: run, evaluate, benchmark, generate_bag."""

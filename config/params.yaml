@@ -1,0 +1,98 @@
+# adaptive_lio_sam parameters. Names and defaults are LIO-SAM's (ROS 1 `master` params.yaml,
+# written for its public "park" bag: VLP-16 + MicroStrain 3DM-GX5-25 + Reach M GPS), so that a
+# park-like bag runs with no options. This project's additions are under `interval_policy`.
+# Layer a policy on top:  scripts/run BAG --params config/params.yaml --params config/policies/adaptive.yaml
+/**:
+  ros__parameters:
+    # Topics
+    pointCloudTopic: "points_raw"          # sensor_msgs/PointCloud2
+    imuTopic: "imu_raw"                    # sensor_msgs/Imu
+    odomTopic: "odometry/imu"              # IMU-rate odometry (published by imu_preintegration)
+    gpsTopic: "gps/fix"                    # sensor_msgs/NavSatFix (LIO-SAM wants navsat odometry; we convert)
+
+    # Frames
+    lidarFrame: "base_link"
+    baselinkFrame: "base_link"
+    odometryFrame: "odom"
+    mapFrame: "map"
+
+    # GPS
+    useImuHeadingInitialization: true      # start with the IMU's heading (needed with GPS)
+    useGpsElevation: false                 # GPS altitude is usually poor: keep false
+    gpsCovThreshold: 2.0                   # m^2, fixes with a larger variance are ignored
+    poseCovThreshold: 25.0                 # m^2, GPS factors only when the pose variance exceeds this
+
+    # Export (save_map service and shutdown)
+    savePCD: true                          # write maps + trajectories when map_optimization stops
+    savePCDDirectory: ""                   # "" = ./lio_sam_map; scripts/run points it at the run folder
+    saveMapResolution: 0.0                 # m, voxel size of saved maps (0 = every point)
+
+    # Sensor
+    sensor: velodyne                       # velodyne | ouster | livox
+    N_SCAN: 16
+    Horizon_SCAN: 1800
+    downsampleRate: 1
+    lidarMinRange: 1.0
+    lidarMaxRange: 1000.0
+
+    # IMU (MicroStrain 3DM-GX5-25)
+    imuAccNoise: 3.9939570888238808e-03
+    imuGyrNoise: 1.5636343949698187e-03
+    imuAccBiasN: 6.4356659353532566e-05
+    imuGyrBiasN: 3.5640318696367613e-05
+    imuGravity: 9.80511
+    imuRPYWeight: 0.01
+
+    # Extrinsics of the park rig (see README, "IMU extrinsics"):
+    #   acc_lidar = extrinsicRot * acc_imu (and the gyro)
+    #   q_lidar   = q_imu * inverse(quaternion(extrinsicRPY)) (the orientation)
+    extrinsicTrans: [0.0, 0.0, 0.0]
+    extrinsicRot: [-1.0, 0.0, 0.0,
+                    0.0, 1.0, 0.0,
+                    0.0, 0.0, -1.0]
+    extrinsicRPY: [0.0, -1.0, 0.0,
+                   1.0, 0.0, 0.0,
+                   0.0, 0.0, 1.0]
+
+    # LOAM features
+    edgeThreshold: 1.0
+    surfThreshold: 0.1
+    edgeFeatureMinValidNum: 10
+    surfFeatureMinValidNum: 100
+
+    # Voxel filters
+    odometrySurfLeafSize: 0.4
+    mappingCornerLeafSize: 0.2
+    mappingSurfLeafSize: 0.4
+
+    # Motion constraint for ground robots (LIO-SAM's spelling)
+    z_tollerance: 1000.0
+    rotation_tollerance: 1000.0
+
+    # Mapping rate: the static policy's interval (LIO-SAM's gate)
+    numberOfCores: 1
+    mappingProcessInterval: 0.15
+
+    # Surrounding map
+    surroundingkeyframeAddingDistThreshold: 1.0
+    surroundingkeyframeAddingAngleThreshold: 0.2
+    surroundingKeyframeDensity: 2.0
+    surroundingKeyframeSearchRadius: 50.0
+
+    # Loop closure
+    loopClosureEnableFlag: true
+    loopClosureFrequency: 1.0
+    surroundingKeyframeSize: 50
+    historyKeyframeSearchRadius: 15.0
+    historyKeyframeSearchTimeDiff: 30.0
+    historyKeyframeSearchNum: 25
+    historyKeyframeFitnessScore: 0.3
+
+    # Visualization
+    globalMapVisualizationSearchRadius: 1000.0
+    globalMapVisualizationPoseDensity: 10.0
+    globalMapVisualizationLeafSize: 1.0
+
+    # Interval policy (thesis chapter 3). The policy files in config/policies/ override this.
+    interval_policy:
+      type: static                         # static | threshold | adaptive | budget
