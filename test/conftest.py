@@ -27,3 +27,9 @@ def shared_data_dir(*parts: str) -> Path:
 @pytest.fixture
 def repo_root() -> Path:
     return REPO_ROOT
+
+
+@pytest.fixture
+def shared_data():
+    """``shared_data("kitti_mini", "00")``: a real-data folder, or skip with the reason."""
+    return shared_data_dir

@@ -52,7 +52,7 @@ QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-SCAN_STATUS_TOPIC = "lio_sam/scan_status"
+from ..topics import SCAN_STATUS as SCAN_STATUS_TOPIC  # noqa: E402
 
 
 def declare_params(node: Node) -> Params:
