@@ -1,0 +1,135 @@
+"""Keyframes of map optimization: poses, their downsampled feature clouds, and the selection of
+the surrounding keyframes that make the local map (LIO-SAM's extractSurroundingKeyFrames).
+
+Clouds are stored once, in the lidar frame, as float32 (memory grows with the number of
+keyframes, not scans); their map-frame copies are cached and dropped when the poses change
+(a loop closure or GPS correction).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pykdtree.kdtree import KDTree
+
+from .geometry import pose_inverse, rot_to_rpy, transform_points
+from .voxel import voxel_downsample
+
+__all__ = ["KeyframeStore", "keyframe_needed", "surrounding_keyframes"]
+
+
+def keyframe_needed(last_keyframe_pose: np.ndarray | None, pose: np.ndarray, *,
+                     dist_threshold: float, angle_threshold: float) -> bool:
+    """LIO-SAM's saveFrame: a new keyframe when the motion since the last one exceeds the
+    distance threshold or any of roll/pitch/yaw exceeds the angle threshold."""
+    if last_keyframe_pose is None:
+        return True
+    rel = pose_inverse(last_keyframe_pose) @ pose
+    rpy = rot_to_rpy(rel[:3, :3])
+    return bool(np.linalg.norm(rel[:3, 3]) >= dist_threshold or np.any(np.abs(rpy) >= angle_threshold))
+
+
+@dataclass
+class _Clouds:
+    corner: np.ndarray  # (N, 3) float32, lidar frame
+    surf: np.ndarray
+
+
+class KeyframeStore:
+    """Poses (K, 4, 4) map <- lidar, stamps, and per-keyframe feature clouds."""
+
+    def __init__(self, cache_limit: int = 1000) -> None:
+        self._poses = np.zeros((0, 4, 4))
+        self._stamps: list[float] = []
+        self._clouds: list[_Clouds] = []
+        self._map_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._cache_limit = cache_limit
+        self.version = 0  # bumps whenever poses change: local maps built before are stale
+
+    def __len__(self) -> int:
+        return len(self._stamps)
+
+    @property
+    def poses(self) -> np.ndarray:
+        return self._poses
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self._poses[:, :3, 3]
+
+    @property
+    def stamps(self) -> np.ndarray:
+        return np.asarray(self._stamps)
+
+    def add(self, stamp: float, pose: np.ndarray, corner: np.ndarray, surf: np.ndarray) -> int:
+        self._poses = np.concatenate([self._poses, np.asarray(pose, dtype=float)[None]], axis=0)
+        self._stamps.append(float(stamp))
+        self._clouds.append(_Clouds(np.asarray(corner, dtype=np.float32),
+                                    np.asarray(surf, dtype=np.float32)))
+        self.version += 1
+        return len(self._stamps) - 1
+
+    def set_poses(self, poses: np.ndarray) -> None:
+        """Replace all poses (after an optimization that moved them)."""
+        poses = np.asarray(poses, dtype=float)
+        if poses.shape != self._poses.shape:
+            raise ValueError(f"expected {self._poses.shape[0]} poses, got {poses.shape[0]}")
+        moved = np.abs(poses - self._poses).max(axis=(1, 2)) > 1e-9 if len(poses) else np.zeros(0, bool)
+        self._poses = poses
+        if moved.any():
+            for i in np.flatnonzero(moved):
+                self._map_cache.pop(int(i), None)
+            self.version += 1
+
+    def clouds(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        c = self._clouds[index]
+        return c.corner, c.surf
+
+    def map_clouds(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """Corner and surface cloud of a keyframe in the map frame (cached)."""
+        hit = self._map_cache.get(index)
+        if hit is None:
+            if len(self._map_cache) > self._cache_limit:
+                self._map_cache.clear()
+            c = self._clouds[index]
+            t = self._poses[index]
+            hit = (transform_points(t, c.corner).astype(np.float32),
+                   transform_points(t, c.surf).astype(np.float32))
+            self._map_cache[index] = hit
+        return hit
+
+    def assemble(self, indices: np.ndarray, corner_leaf: float, surf_leaf: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Map-frame corner and surface points of ``indices``, voxel-downsampled."""
+        if len(indices) == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        parts = [self.map_clouds(int(i)) for i in indices]
+        corner = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, 3))
+        surf = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, 3))
+        return voxel_downsample(corner, corner_leaf), voxel_downsample(surf, surf_leaf)
+
+    def cloud_bytes(self) -> int:
+        return sum(c.corner.nbytes + c.surf.nbytes for c in self._clouds)
+
+
+def surrounding_keyframes(positions: np.ndarray, stamps: np.ndarray, now: float, *,
+                          search_radius: float, density: float,
+                          recent_seconds: float = 10.0) -> np.ndarray:
+    """LIO-SAM's extractNearby: keyframes within ``search_radius`` of the latest keyframe,
+    thinned to one per ``density`` voxel (the keyframe nearest each voxel centroid), plus every
+    keyframe of the last ``recent_seconds`` (the robot may be turning in place)."""
+    n = positions.shape[0]
+    if n == 0:
+        return np.zeros(0, dtype=int)
+    center = positions[-1]
+    d = np.linalg.norm(positions - center, axis=1)
+    near = np.flatnonzero(d <= search_radius)
+    chosen = set()
+    if near.size:
+        centroids = voxel_downsample(positions[near], density)
+        tree = KDTree(positions[near].astype(np.float64))
+        _, idx = tree.query(np.asarray(centroids, dtype=np.float64), k=1)
+        chosen.update(int(near[i]) for i in np.atleast_1d(idx))
+    recent = np.flatnonzero(now - np.asarray(stamps) < recent_seconds)
+    chosen.update(int(i) for i in recent)
+    return np.array(sorted(chosen), dtype=int)

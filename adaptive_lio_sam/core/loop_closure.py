@@ -1,0 +1,115 @@
+"""Radius-search loop closure (LIO-SAM's detectLoopClosureDistance + performLoopClosure).
+
+The newest keyframe is matched against the nearest keyframe that is within
+``historyKeyframeSearchRadius`` and older than ``historyKeyframeSearchTimeDiff``; the newest
+keyframe's cloud is aligned by ICP to a submap of the candidate's ``historyKeyframeSearchNum``
+neighbours, and the loop is accepted when ICP's fitness (mean squared distance to the nearest
+submap point, PCL's getFitnessScore) is below ``historyKeyframeFitnessScore``. The factor's
+variances are that fitness, as in LIO-SAM.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+from pykdtree.kdtree import KDTree
+
+from .geometry import pose_inverse
+from .keyframes import KeyframeStore
+from .voxel import voxel_downsample
+
+__all__ = ["LoopClosure", "LoopConstraint", "loop_closure_from_params"]
+
+
+@dataclass
+class LoopConstraint:
+    index_from: int          # the newer keyframe
+    index_to: int            # the older keyframe
+    relative_pose: np.ndarray  # T_from^-1 T_to after correction
+    fitness: float
+    correction: np.ndarray   # map-frame correction ICP applied to the newer keyframe
+
+
+def _o3d_cloud(xyz: np.ndarray) -> o3d.geometry.PointCloud:
+    pc = o3d.geometry.PointCloud()
+    pc.points = o3d.utility.Vector3dVector(np.asarray(xyz, dtype=np.float64))
+    return pc
+
+
+class LoopClosure:
+    def __init__(self, *, search_radius: float, time_diff: float, search_num: int,
+                 fitness_threshold: float, leaf_size: float, max_icp_iterations: int = 100) -> None:
+        self.search_radius = search_radius
+        self.time_diff = time_diff
+        self.search_num = search_num
+        self.fitness_threshold = fitness_threshold
+        self.leaf_size = leaf_size
+        self.max_icp_iterations = max_icp_iterations
+        self.closed: dict[int, int] = {}  # newer keyframe -> older, one loop per keyframe
+        self.n_attempts = 0
+        self.n_rejected = 0
+        self.last_fitness: float | None = None
+
+    def candidate(self, store: KeyframeStore) -> tuple[int, int] | None:
+        n = len(store)
+        if n < 2:
+            return None
+        cur = n - 1
+        if cur in self.closed:
+            return None
+        pos = store.positions
+        stamps = store.stamps
+        d = np.linalg.norm(pos - pos[cur], axis=1)
+        ok = (d <= self.search_radius) & (stamps[cur] - stamps > self.time_diff)
+        if not ok.any():
+            return None
+        cand = np.flatnonzero(ok)
+        return cur, int(cand[np.argmin(d[cand])])
+
+    def _submap(self, store: KeyframeStore, center: int, half_width: int) -> np.ndarray:
+        lo, hi = max(0, center - half_width), min(len(store), center + half_width + 1)
+        parts = []
+        for i in range(lo, hi):
+            c, s = store.map_clouds(i)
+            parts.extend([c, s])
+        pts = np.concatenate(parts) if parts else np.zeros((0, 3))
+        return voxel_downsample(pts, self.leaf_size)
+
+    def detect(self, store: KeyframeStore) -> LoopConstraint | None:
+        """One detection attempt for the newest keyframe; None when there is no accepted loop."""
+        pair = self.candidate(store)
+        if pair is None:
+            return None
+        cur, pre = pair
+        self.n_attempts += 1
+        source = self._submap(store, cur, 0)
+        target = self._submap(store, pre, self.search_num)
+        if source.shape[0] < 300 or target.shape[0] < 1000:
+            self.n_rejected += 1
+            return None
+        result = o3d.pipelines.registration.registration_icp(
+            _o3d_cloud(source), _o3d_cloud(target), 2.0 * self.search_radius, np.eye(4),
+            o3d.pipelines.registration.TransformationEstimationPointToPoint(),
+            o3d.pipelines.registration.ICPConvergenceCriteria(
+                relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=self.max_icp_iterations))
+        correction = np.asarray(result.transformation)
+        moved = source @ correction[:3, :3].T + correction[:3, 3]
+        dist, _ = KDTree(target.astype(np.float64)).query(moved, k=1)
+        fitness = float(np.mean(dist ** 2))
+        self.last_fitness = fitness
+        if not np.isfinite(fitness) or fitness > self.fitness_threshold:
+            self.n_rejected += 1
+            return None
+        t_cur_corrected = correction @ store.poses[cur]
+        rel = pose_inverse(t_cur_corrected) @ store.poses[pre]
+        self.closed[cur] = pre
+        return LoopConstraint(cur, pre, rel, fitness, correction)
+
+
+def loop_closure_from_params(params) -> LoopClosure:  # noqa: ANN001 - config.Params
+    return LoopClosure(search_radius=params.historyKeyframeSearchRadius,
+                       time_diff=params.historyKeyframeSearchTimeDiff,
+                       search_num=params.historyKeyframeSearchNum,
+                       fitness_threshold=params.historyKeyframeFitnessScore,
+                       leaf_size=params.mappingSurfLeafSize)
