@@ -61,9 +61,10 @@ class ThresholdPolicyParams:
 
     short_interval: float = _p(0.1, "s, interval while the pose uncertainty grows (k_short)")
     long_interval: float = _p(2.0, "s, interval while the pose uncertainty shrinks (k_long)")
-    p1: float = _p(0.0, "m^2/s, threshold on the rate of trPCov")
-    p2: float = _p(0.0, "rad^2/s, threshold on the rate of trOCov")
-    combine: str = _p("or", "'or' (thesis) or 'and': how the two rate conditions combine")
+    p1: float = _p(0.0, "m^2/s, long interval when the rate of trPCov is at or below p1")
+    p2: float = _p(0.0, "rad^2/s, long interval when the rate of trOCov is at or below p2")
+    combine: str = _p("or", "'or' (eq. 3.6): long when either rate is at or below its "
+                      "threshold; 'and': only when both are")
 
 
 @dataclass
@@ -74,15 +75,22 @@ class AdaptivePolicyParams:
     max_interval: float = _p(2.0, "s, I_max")
     alpha: float = _p(0.4, "sigmoid steepness")
     beta: float = _p(2.0, "sigmoid offset")
-    lambda_p: float = _p(1.0, "scale of the trPCov rate (lambda_P)")
-    lambda_o: float = _p(1.0, "scale of the trOCov rate (lambda_O)")
+    # 10: with normalized rates (1 = a typical rate) the smallest round value that puts
+    # typical growth (x = +10) within 5 % of I_min and typical shrink (x = -10) within 5 % of
+    # I_max (README, "Interval policies"). With rate_normalization 'none' pick them for the
+    # raw rates (the thesis gives no values).
+    lambda_p: float = _p(10.0, "scale of the trPCov rate (lambda_P)")
+    lambda_o: float = _p(10.0, "scale of the trOCov rate (lambda_O)")
     w_p: float = _p(0.5, "weight of the position term (w_P); w_P + w_O = 1")
     w_o: float = _p(0.5, "weight of the orientation term (w_O); w_P + w_O = 1")
     rate_normalization: str = _p(
         "running_scale",
-        "'none' (raw rates, thesis) or 'running_scale' (rates divided by their running RMS)",
+        "'none' (raw rates, thesis) or 'running_scale' (each rate divided by the running "
+        "median of its absolute value)",
     )
     normalization_window: int = _p(50, "covariance updates in the running scale's window")
+    normalization_floor: float = _p(
+        1e-12, "1/s, rates below this fraction of the trace per second count as numerical noise")
 
 
 @dataclass
@@ -277,6 +285,20 @@ def _validation_errors(p: Params) -> Iterable[str]:
 
 def _policy_errors(ip: IntervalPolicyParams) -> Iterable[str]:
     pre = "interval_policy"
+    # NaN passes every comparison below unnoticed: reject non-finite values first
+    for section in ("threshold", "adaptive", "budget"):
+        for name, value in flatten_params(getattr(ip, section), f"{pre}.{section}.").items():
+            if isinstance(value, float) and not math.isfinite(value):
+                yield f"{name} = {value}: must be finite"
+    a = ip.adaptive
+    if not a.alpha > 0:
+        yield (f"{pre}.adaptive.alpha = {a.alpha}: must be > 0 (a negative alpha inverts the "
+               "sigmoid: growing uncertainty would lengthen the interval)")
+    for name in ("lambda_p", "lambda_o"):
+        if getattr(a, name) < 0:
+            yield f"{pre}.adaptive.{name} = {getattr(a, name)}: must be >= 0"
+    if a.normalization_floor < 0:
+        yield f"{pre}.adaptive.normalization_floor = {a.normalization_floor}: must be >= 0"
     if ip.type not in POLICY_TYPES:
         yield f"{pre}.type = {ip.type!r}: unknown policy, use one of {', '.join(POLICY_TYPES)}"
     t = ip.threshold

@@ -45,6 +45,9 @@ __all__ = [
     "odometry_to_pose",
     "pose_covariance_msg",
     "path_msg",
+    "msg_to_pose_covariance",
+    "diagnostic_array_msg",
+    "diagnostic_values",
     "CloudLayoutError",
 ]
 
@@ -240,3 +243,28 @@ def path_msg(stamp_ns: int, frame_id: str, stamps_ns: Sequence[int], poses: np.n
         out.append(ps)
     msg.poses = out
     return msg
+
+
+def msg_to_pose_covariance(msg: PoseWithCovarianceStamped) -> tuple[int, np.ndarray, np.ndarray]:
+    """``(stamp_ns, pose 4x4, covariance 6x6)``; the covariance in ROS order (x, y, z, roll,
+    pitch, yaw), as the message carries it."""
+    cov = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
+    return stamp_to_ns(msg.header.stamp), msg_to_pose(msg.pose.pose), cov
+
+
+# ---------------------------------------------------------------------------- diagnostics
+def diagnostic_array_msg(stamp_ns: int, name: str, message: str,
+                         values: Sequence[tuple[str, str]], *, level: int = DiagnosticStatus.OK,
+                         frame_id: str = "") -> DiagnosticArray:
+    """One DiagnosticStatus named ``name`` with ``values`` as key/value pairs."""
+    msg = DiagnosticArray()
+    msg.header = make_header(stamp_ns, frame_id)
+    msg.status = [DiagnosticStatus(level=level, name=name, message=message,
+                                   values=[KeyValue(key=str(k), value=str(v)) for k, v in values])]
+    return msg
+
+
+def diagnostic_values(msg: DiagnosticArray, name: str | None = None) -> dict[str, str]:
+    """Key/values of the first status (named ``name`` when given); empty when absent."""
+    status = next((s for s in msg.status if name is None or s.name == name), None)
+    return {} if status is None else {kv.key: kv.value for kv in status.values}

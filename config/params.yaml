@@ -96,3 +96,25 @@
     # Interval policy (thesis chapter 3). The policy files in config/policies/ override this.
     interval_policy:
       type: static                         # static | threshold | adaptive | budget
+      threshold:                           # eq. 3.6 / 4.2 as in the thesis' figures 4.4-4.5
+        short_interval: 0.1                # s, while the uncertainty grows (k_short)
+        long_interval: 2.0                 # s, while it shrinks or holds (k_long)
+        p1: 0.0                            # m^2/s, long when the trPCov rate <= p1 ...
+        p2: 0.0                            # rad^2/s, ... or (combine) the trOCov rate <= p2
+        combine: "or"                      # "or" (thesis) | "and"
+      adaptive:                            # eq. 3.19-3.21, sigmoid of the weighted rates
+        min_interval: 0.1                  # s, I_min
+        max_interval: 2.0                  # s, I_max
+        alpha: 0.4                         # steepness (thesis)
+        beta: 2.0                          # offset (thesis)
+        lambda_p: 10.0                     # scale of the normalized trPCov rate
+        lambda_o: 10.0                     # scale of the normalized trOCov rate
+        w_p: 0.5                           # w_p + w_o = 1
+        w_o: 0.5
+        rate_normalization: running_scale  # running_scale | none (raw rates, thesis)
+        normalization_window: 50           # covariance updates in the running median
+        normalization_floor: 1.0e-12       # 1/s, rates below this fraction of the trace are noise
+      budget:                              # caps mapping CPU around another policy
+        wrapped: adaptive                  # static | threshold | adaptive
+        cpu_share: 0.3                     # share of one core for mapping cycles
+        window: 20                         # mapping cycles in the cost average
