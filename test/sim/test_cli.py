@@ -1,0 +1,64 @@
+"""The generate_bag command line: clear one-line errors, and a real run."""
+from __future__ import annotations
+
+import json
+import subprocess
+
+import pytest
+
+from adaptive_lio_sam.tools.generate_bag import main
+
+
+def _run(capsys, *argv: str) -> tuple[int, str]:  # noqa: ANN001
+    code = main(list(argv))
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--preset", "nope"], "unknown preset 'nope'"),
+    (["--duration", "-3"], "duration"),
+    (["--duration", "abc"], "invalid float value"),
+    (["--speed", "0"], "speed"),
+    (["--world", "moon"], "world = 'moon'"),
+    (["--extrinsics", "upside"], "extrinsics = 'upside'"),
+    (["--imu-offset", "1,2"], "needs three numbers"),
+    (["--gps-datum", "95,0,0"], "latitude"),
+    (["--preset", "park", "--duration", "10"], "too short"),
+    (["--imu-topic", "points_raw"], "must differ"),
+])
+def test_bad_options_give_one_clear_line(capsys, tmp_path, argv, message):
+    code, err = _run(capsys, str(tmp_path / "out"), *argv)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("generate_bag: error:") and message in lines[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_missing_output_argument(capsys):
+    code, err = _run(capsys)
+    assert code == 2 and "output" in err and len(err.strip().splitlines()) == 1
+
+
+def test_existing_output_needs_force(capsys, tmp_path):
+    out = tmp_path / "bag"
+    code, err = _run(capsys, str(out), "--preset", "tiny", "--duration", "3.5", "--seed", "2",
+                     "--quiet")
+    assert code == 0 and err == ""
+    meta = json.loads((out / "sim_metadata.json").read_text())
+    assert meta["duration_s"] == 3.5 and meta["seed"] == 2 and meta["preset"] == "tiny"
+    code, err = _run(capsys, str(out), "--preset", "tiny", "--duration", "3.5")
+    assert code == 2 and "exists" in err and "--force" in err and len(err.strip().splitlines()) == 1
+    # --force replaces it, with the new options
+    code, _ = _run(capsys, str(out), "--preset", "tiny", "--duration", "3.5", "--seed", "4",
+                   "--no-gps", "--force", "--quiet")
+    assert code == 0
+    meta = json.loads((out / "sim_metadata.json").read_text())
+    assert meta["seed"] == 4 and meta["gps"] is None
+
+
+def test_script_wrapper_reports_errors(repo_root, tmp_path):
+    # the bash wrapper sources env.sh and runs the tool: an unknown preset fails fast, in one line
+    proc = subprocess.run([str(repo_root / "scripts" / "generate_bag"), str(tmp_path / "x"),
+                           "--preset", "nope"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith("generate_bag: error: unknown preset")
