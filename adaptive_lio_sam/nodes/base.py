@@ -111,20 +111,17 @@ class ScanStatusReporter:
 
 
 def _make_executor():  # noqa: ANN202
-    # EventsExecutor used 4-5x less CPU than SingleThreadedExecutor for 200 Hz IMU traffic
-    try:
-        from rclpy.experimental import EventsExecutor
-
-        return EventsExecutor()
-    except Exception:  # noqa: BLE001 - older rclpy
-        return SingleThreadedExecutor()
+    # Not rclpy.experimental.EventsExecutor: with the Jazzy PyPI wheels an idle node on it used
+    # most of a core, and spin() did not return after SIGINT / SIGTERM / try_shutdown, so
+    # on_shutdown() (saving results) never ran.
+    return SingleThreadedExecutor()
 
 
 def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None,
-             *, prog: str = "node") -> int:
+             *, prog: str = "node", executor_factory: Callable[[], object] | None = None) -> int:
     """Create, spin and tear down one node. A node with an ``on_shutdown()`` method gets it
     called after spinning stops (Ctrl-C, SIGTERM, or rclpy shutdown), so that results are saved;
-    returns the process exit code."""
+    returns the process exit code. ``executor_factory`` replaces the default executor."""
     rclpy.init(args=list(args) if args is not None else None)
     node = None
     code = 0
@@ -134,7 +131,7 @@ def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None,
         print(f"[{prog}] configuration error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    executor = _make_executor()
+    executor = (executor_factory or _make_executor)()
     executor.add_node(node)
     try:
         executor.spin()
