@@ -1,0 +1,275 @@
+"""Edge and surface features of a deskewed scan (LIO-SAM's ``featureExtraction``), without ROS.
+
+Works on a cloud info ordered by ring then column (see :mod:`.cloud_info`):
+
+- curvature of each point from the ranges of its 5 neighbours on each side within its ring:
+  ``c = (sum(r[i-5..i+5]) - 11 r[i])^2`` (points closer than 5 to a ring's end have none);
+- masks: points behind an occlusion boundary (a range jump over 0.3 m between neighbours
+  less than 10 columns apart marks the 6 points on the far side) and points on surfaces
+  nearly parallel to the beam (both neighbours differ by more than 2 % of the range);
+- each ring split into 6 sectors; per sector at most 20 edge points with curvature above
+  ``edgeThreshold``, greedily from the largest, each suppressing its 5 neighbours on each
+  side unless a column gap over 10 separates them;
+- flat points: unmasked, unsuppressed points with curvature below ``surfThreshold``
+  (``LABEL_SURFACE`` in the labelled scan);
+- the surface cloud for mapping, as LIO-SAM builds it: every non-edge point of each ring's
+  interior, voxel-filtered per ring with ``odometrySurfLeafSize``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .cloud_info import CLOUD_INFO_DTYPE, LABEL_EDGE, LABEL_NONE, LABEL_SURFACE, CloudInfo
+from .voxel import voxel_downsample
+
+__all__ = [
+    "FeatureExtractor",
+    "FeatureResult",
+    "ring_positions",
+    "curvature",
+    "unreliable_mask",
+    "get_feature_extractor",
+]
+
+NEIGHBOURS = 5
+# LIO-SAM's constants (featureExtraction.cpp)
+OCCLUSION_DEPTH_JUMP = 0.3      # m
+OCCLUSION_MAX_COLUMN_GAP = 10   # columns
+PARALLEL_BEAM_RATIO = 0.02
+SUPPRESSION_MAX_COLUMN_GAP = 10
+# voxel keys hold +-2^20 voxels per axis (core/voxel.py)
+_VOXEL_KEY_REACH = float(1 << 20) - 4.0
+
+
+def ring_positions(ring: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position of each point within its ring and the length of that ring, for a ring-sorted
+    cloud: both (N,) int64."""
+    ring = np.asarray(ring)
+    n = ring.shape[0]
+    if n == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    if np.any(ring[1:] < ring[:-1]):
+        raise ValueError("the cloud info is not ordered by ring: features need LIO-SAM's "
+                         "ring-then-column order (as image projection produces it)")
+    starts = np.flatnonzero(np.r_[True, ring[1:] != ring[:-1]])
+    lengths = np.diff(np.r_[starts, n])
+    run = np.repeat(np.arange(starts.shape[0]), lengths)
+    return np.arange(n) - starts[run], lengths[run]
+
+
+def curvature(rng: np.ndarray, position: np.ndarray, length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """LIO-SAM's curvature (N,) and the mask of points that have one (5 neighbours each side
+    in the same ring); points without one get 0."""
+    rng = np.asarray(rng, dtype=np.float64)
+    n = rng.shape[0]
+    valid = (position >= NEIGHBOURS) & (position < length - NEIGHBOURS)
+    out = np.zeros(n)
+    idx = np.flatnonzero(valid)
+    if idx.size:
+        csum = np.concatenate([[0.0], np.cumsum(rng)])
+        window = csum[idx + NEIGHBOURS + 1] - csum[idx - NEIGHBOURS]
+        diff = window - (2 * NEIGHBOURS + 1) * rng[idx]
+        out[idx] = diff * diff
+    return out, valid
+
+
+def unreliable_mask(rng: np.ndarray, column: np.ndarray, ring: np.ndarray) -> np.ndarray:
+    """Points that must not become features: occluded ones and beam-parallel ones (N,) bool."""
+    rng = np.asarray(rng, dtype=np.float64)
+    column = np.asarray(column, dtype=np.int64)
+    n = rng.shape[0]
+    if n < 2:
+        return np.zeros(n, bool)
+    same = ring[1:] == ring[:-1]
+    close = same & (np.abs(column[1:] - column[:-1]) < OCCLUSION_MAX_COLUMN_GAP)
+    d1, d2 = rng[:-1], rng[1:]
+    # difference array: +1 where a marked run starts, -1 one past its end
+    marks = np.zeros(n + NEIGHBOURS + 3, np.int64)
+    far_first = np.flatnonzero(close & (d1 - d2 > OCCLUSION_DEPTH_JUMP))      # i far, i+1 near
+    np.add.at(marks, np.maximum(far_first - NEIGHBOURS, 0), 1)
+    np.add.at(marks, far_first + 1, -1)
+    far_second = np.flatnonzero(close & (d2 - d1 > OCCLUSION_DEPTH_JUMP))     # i near, i+1 far
+    np.add.at(marks, far_second + 1, 1)
+    np.add.at(marks, np.minimum(far_second + NEIGHBOURS + 2, n), -1)
+    mask = np.cumsum(marks)[:n] > 0
+    # beam parallel to the surface: both neighbours (same ring) differ by > 2 % of the range
+    inner = np.zeros(n, bool)
+    inner[1:-1] = same[:-1] & same[1:]
+    left = np.abs(np.r_[0.0, rng[:-1]] - rng)
+    right = np.abs(np.r_[rng[1:], 0.0] - rng)
+    mask |= inner & (left > PARALLEL_BEAM_RATIO * rng) & (right > PARALLEL_BEAM_RATIO * rng)
+    return mask
+
+
+def _suppression_extents(column: np.ndarray, ring: np.ndarray, index: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """How many neighbours (0..5) forward / backward the points ``index`` suppress when picked:
+    the run stops at the first column gap over 10 (LIO-SAM's rule) or at the ring's end."""
+    n = column.shape[0]
+    linked = np.zeros(n + 1, bool)   # linked[i]: point i and i+1 are within the gap
+    if n > 1:
+        linked[:-2] = (ring[1:] == ring[:-1]) & (np.abs(column[1:] - column[:-1]) <= SUPPRESSION_MAX_COLUMN_GAP)
+    fwd = np.zeros(index.shape[0], np.int64)
+    bwd = np.zeros(index.shape[0], np.int64)
+    run_f = np.ones(index.shape[0], bool)
+    run_b = np.ones(index.shape[0], bool)
+    for step in range(1, NEIGHBOURS + 1):
+        run_f &= linked[np.minimum(index + step - 1, n)]
+        fwd += run_f
+        run_b &= (index - step >= 0) & linked[np.maximum(index - step, 0)]
+        bwd += run_b
+    return fwd, bwd
+
+
+@dataclass
+class FeatureResult:
+    """Features of one scan.
+
+    ``labels`` (N,) labels the input points: LABEL_EDGE, LABEL_SURFACE (flat points) or
+    LABEL_NONE; ``curvature`` (N,); ``edge_index`` indices of the edge points in the input;
+    ``feature_cloud`` is the cloud info for mapping: the edge points (LABEL_EDGE) followed by
+    the voxel-filtered surface cloud (LABEL_SURFACE).
+    """
+
+    labels: np.ndarray
+    curvature: np.ndarray
+    edge_index: np.ndarray
+    feature_cloud: CloudInfo
+
+    @property
+    def n_edges(self) -> int:
+        return int(self.edge_index.shape[0])
+
+    @property
+    def n_surface(self) -> int:
+        return int(np.count_nonzero(self.feature_cloud.points["label"] == LABEL_SURFACE))
+
+    @property
+    def flat_index(self) -> np.ndarray:
+        return np.flatnonzero(self.labels == LABEL_SURFACE)
+
+
+class FeatureExtractor:
+    """LIO-SAM's feature extraction (see the module docstring)."""
+
+    def __init__(self, edge_threshold: float = 1.0, surf_threshold: float = 0.1,
+                 surf_leaf_size: float = 0.4, *, n_sectors: int = 6, max_edges_per_sector: int = 20) -> None:
+        self.edge_threshold = edge_threshold
+        self.surf_threshold = surf_threshold
+        self.surf_leaf_size = surf_leaf_size
+        self.n_sectors = n_sectors
+        self.max_edges_per_sector = max_edges_per_sector
+
+    def extract(self, ci: CloudInfo) -> FeatureResult:
+        pts = ci.points
+        n = pts.shape[0]
+        ring = pts["ring"].astype(np.int64)
+        column = pts["column"].astype(np.int64)
+        rng = pts["range"].astype(np.float64)
+        position, length = ring_positions(ring)
+        curv, valid = curvature(rng, position, length)
+        picked = unreliable_mask(rng, column, ring) | ~valid
+        edge_index, picked = self._pick_edges(curv, valid, picked, position, length, ring, column)
+
+        labels = np.full(n, LABEL_NONE, np.uint8)
+        labels[~picked & (curv < self.surf_threshold)] = LABEL_SURFACE
+        labels[edge_index] = LABEL_EDGE
+
+        # mapping's surface cloud: all non-edge interior points, voxel-filtered ring by ring
+        surface = valid & (labels != LABEL_EDGE)
+        surf = self._downsample_per_ring(pts, np.flatnonzero(surface), ring)
+        # field by field: the input may be a view with the same fields but another layout
+        # (a received message), and concatenating structured arrays would repack them
+        feature_points = np.empty(edge_index.shape[0] + surf.shape[0], CLOUD_INFO_DTYPE)
+        for name in CLOUD_INFO_DTYPE.names:
+            feature_points[name][:edge_index.shape[0]] = pts[name][edge_index]
+            feature_points[name][edge_index.shape[0]:] = surf[name]
+        feature_points["label"][:edge_index.shape[0]] = LABEL_EDGE
+        feature_cloud = CloudInfo(stamp_ns=ci.stamp_ns, points=feature_points, meta=ci.meta,
+                                  frame_id=ci.frame_id)
+        return FeatureResult(labels=labels, curvature=curv, edge_index=edge_index,
+                             feature_cloud=feature_cloud)
+
+    def _pick_edges(self, curv: np.ndarray, valid: np.ndarray, picked: np.ndarray,
+                    position: np.ndarray, length: np.ndarray, ring: np.ndarray,
+                    column: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Edge indices (sorted) and the updated mask of points no longer available."""
+        # sector of each interior point: 6 equal runs of the ring's interior
+        interior = np.maximum(length - 2 * NEIGHBOURS, 1)
+        sector_in_ring = np.minimum((position - NEIGHBOURS) * self.n_sectors // interior, self.n_sectors - 1)
+        candidates = np.flatnonzero(valid & ~picked & (curv > self.edge_threshold))
+        if candidates.size == 0:
+            return np.zeros(0, np.int64), picked
+        sector = ring[candidates] * self.n_sectors + sector_in_ring[candidates]
+        order = np.lexsort((-curv[candidates], sector))
+        candidates, sector = candidates[order], sector[order]
+        bounds = np.flatnonzero(np.r_[True, sector[1:] != sector[:-1], True]).tolist()
+        fwd, bwd = _suppression_extents(column, ring, candidates)
+        taken = bytearray(picked.astype(np.uint8).tobytes())
+        fwd_l, bwd_l = fwd.tolist(), bwd.tolist()
+        cand_l = candidates.tolist()
+        out: list[int] = []
+        limit = self.max_edges_per_sector
+        # greedy, as LIO-SAM: loops over sectors and their few candidates, never the whole cloud
+        for s in range(len(bounds) - 1):
+            count = 0
+            for c in range(bounds[s], bounds[s + 1]):
+                i = cand_l[c]
+                if taken[i]:
+                    continue
+                out.append(i)
+                count += 1
+                lo, hi = i - bwd_l[c], i + fwd_l[c] + 1
+                taken[lo:hi] = b"\x01" * (hi - lo)
+                if count >= limit:
+                    break
+        edges = np.sort(np.asarray(out, dtype=np.int64)) if out else np.zeros(0, np.int64)
+        return edges, np.frombuffer(bytes(taken), dtype=np.uint8).astype(bool)
+
+    def _downsample_per_ring(self, pts: np.ndarray, index: np.ndarray, ring: np.ndarray) -> np.ndarray:
+        """PCL VoxelGrid on each ring's points separately, as LIO-SAM, in one pass: every ring
+        is shifted along x by a whole number of voxels past the others, which keeps the voxel
+        grid and separates the rings."""
+        if index.size == 0:
+            return np.zeros(0, CLOUD_INFO_DTYPE)
+        sel_ring = ring[index]
+        xyz = np.empty((index.shape[0], 3))
+        for i, name in enumerate(("x", "y", "z")):
+            xyz[:, i] = pts[name][index]
+        values = np.empty((index.shape[0], 4))
+        for i, name in enumerate(("intensity", "time", "column")):
+            values[:, i] = pts[name][index]
+        values[:, 3] = sel_ring
+        leaf = self.surf_leaf_size
+        if leaf <= 0:
+            c, v = xyz, values
+        else:
+            span = xyz[:, 0].max() - xyz[:, 0].min()
+            shift = (np.ceil(span / leaf) + 2.0) * leaf
+            reach = (np.abs(xyz[:, 0]).max() + sel_ring.max() * shift) / leaf
+            if reach < _VOXEL_KEY_REACH:
+                xyz[:, 0] += sel_ring * shift
+                c, v = voxel_downsample(xyz, leaf, values)
+                c[:, 0] -= v[:, 3] * shift
+            else:  # rings too far apart for the voxel keys: one filter per ring
+                starts = np.flatnonzero(np.r_[True, sel_ring[1:] != sel_ring[:-1]])
+                parts = [voxel_downsample(xyz[a:b], leaf, values[a:b])
+                         for a, b in zip(starts, np.r_[starts[1:], sel_ring.shape[0]])]
+                c = np.concatenate([p[0] for p in parts])
+                v = np.concatenate([p[1] for p in parts])
+        # voxels come out sorted by key, x first: the ring shift makes them ring-ordered
+        out = np.zeros(c.shape[0], CLOUD_INFO_DTYPE)
+        out["x"], out["y"], out["z"] = c[:, 0], c[:, 1], c[:, 2]
+        out["intensity"], out["time"] = v[:, 0], v[:, 1]
+        out["column"] = np.rint(v[:, 2])
+        out["ring"] = np.rint(v[:, 3])
+        out["range"] = np.linalg.norm(c, axis=1)
+        out["label"] = LABEL_SURFACE
+        return out
+
+
+def get_feature_extractor(params) -> FeatureExtractor:  # noqa: ANN001 - config.Params
+    """The extractor configured by LIO-SAM's parameters."""
+    return FeatureExtractor(params.edgeThreshold, params.surfThreshold, params.odometrySurfLeafSize)
