@@ -1,0 +1,564 @@
+"""IMU preintegration: velocity and IMU biases from preintegrated IMU factors between lidar
+odometry poses, and IMU-rate odometry from the latest estimate (LIO-SAM's imuPreintegration).
+
+A small GTSAM graph per correction ``k`` holds the pose ``X(k)``, velocity ``V(k)`` and bias
+``B(k)`` of the IMU at the time of a lidar odometry; an :class:`gtsam.ImuFactor` links ``k-1``
+to ``k``, a bias random-walk factor links ``B(k-1)`` to ``B(k)``, and a pose prior pins ``X(k)``
+to the lidar pose. iSAM2 solves it incrementally; every ``reset_interval`` keys the graph is
+rebuilt with the marginals of the last state as priors, so that it stays small.
+
+Frames: the IMU samples given to this module are already rotated into the lidar axes (see
+``core/imu_frame.py``, LIO-SAM's imuConverter), so that the "IMU frame" of the graph has the
+lidar's axes and the IMU's origin: ``T_odom_imu = T_odom_lidar @ Trans(extrinsicTrans)``, as
+LIO-SAM composes ``lidar2Imu``. Gravity is along -z of the odometry frame (MakeSharedU), so the
+odometry frame must be gravity-aligned, as LIO-SAM's mapping makes it.
+
+Timing: an IMU sample at ``t_i`` holds over ``(t_{i-1}, t_i]`` (the convention of LIO-SAM's
+``dt = t_i - t_{i-1}``). Unlike LIO-SAM, a sample that straddles a correction time is split at
+it, so that each IMU factor spans exactly the time between its two lidar poses and no sample is
+lost or counted twice.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Sequence
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, V, X
+
+from .geometry import make_pose, pose_inverse, rot_slerp, skew
+
+if TYPE_CHECKING:
+    from ..config import Params
+
+__all__ = [
+    "ImuInputError",
+    "ImuOdometry",
+    "NavStateEstimate",
+    "CorrectionResult",
+    "ImuPreintegrator",
+    "TransformFusion",
+    "get_imu_preintegrator",
+    "RESET_CAUSES",
+]
+
+# Said with every failure reset: what makes the estimate blow up in practice (LIO-SAM issues).
+RESET_CAUSES = (
+    "usual causes: wrong extrinsicRot / extrinsicRPY / extrinsicTrans (the IMU axes do not match "
+    "the lidar's), a bag that starts while the sensor is moving, a low or irregular IMU rate, or "
+    "IMU / odometry messages dropped because a bag is replayed faster than the pipeline runs"
+)
+
+
+class ImuInputError(ValueError):
+    """An IMU sample or a lidar odometry was rejected; the message says why and what to do."""
+
+
+@dataclass
+class ImuOdometry:
+    """IMU-rate odometry of the lidar at time ``t``.
+
+    ``pose`` is ``T_odom_lidar`` (4x4); ``velocity`` is the lidar origin's velocity in the
+    odometry frame; ``angular_velocity`` is the bias-corrected rate in the lidar axes.
+    """
+
+    t: float
+    pose: np.ndarray
+    velocity: np.ndarray
+    angular_velocity: np.ndarray
+
+    def body_twist(self) -> np.ndarray:
+        """(vx, vy, vz, wx, wy, wz) in the lidar frame, as nav_msgs/Odometry defines the twist."""
+        return np.concatenate([self.pose[:3, :3].T @ self.velocity, self.angular_velocity])
+
+
+@dataclass
+class NavStateEstimate:
+    """The estimated IMU state at time ``t``: ``pose`` is ``T_odom_imu`` (lidar axes, IMU
+    origin), ``velocity`` in the odometry frame, biases in the (lidar-axes) IMU frame."""
+
+    t: float
+    pose: np.ndarray
+    velocity: np.ndarray
+    acc_bias: np.ndarray
+    gyr_bias: np.ndarray
+
+
+@dataclass
+class CorrectionResult:
+    """What one lidar odometry did to the estimator.
+
+    ``status``: ``"initialized"`` (graph started at this pose), ``"corrected"`` (optimized),
+    ``"reset"`` (failure detected: the next lidar odometry re-initializes; ``message`` says why)
+    or ``"waiting_for_imu"`` (no IMU yet, nothing done). ``imu_odometry`` is the IMU-rate
+    odometry re-propagated from the new state over the IMU received after the correction time
+    (its first element is the state at the correction time itself).
+    """
+
+    status: str
+    message: str = ""
+    state: NavStateEstimate | None = None
+    imu_odometry: list[ImuOdometry] = field(default_factory=list)
+
+
+@dataclass
+class _Sample:
+    t_prev: float  # time of the sample before (-inf for the first): this one holds since then
+    t: float
+    acc: np.ndarray
+    gyr: np.ndarray
+
+
+def _pose3(t: np.ndarray) -> gtsam.Pose3:
+    return gtsam.Pose3(np.asarray(t, dtype=float))
+
+
+def _bias(acc: np.ndarray, gyr: np.ndarray) -> gtsam.imuBias.ConstantBias:
+    return gtsam.imuBias.ConstantBias(np.asarray(acc, dtype=float), np.asarray(gyr, dtype=float))
+
+
+class ImuPreintegrator:
+    """LIO-SAM's IMU preintegration graph and IMU-rate integrator, without ROS.
+
+    Feed IMU samples in time order with :meth:`add_imu` (lidar axes; see the module doc) and
+    lidar odometry with :meth:`add_lidar_odometry`. All noise values are LIO-SAM's; sigmas are
+    per sqrt(Hz) for the white noises and random walks, as in its params.yaml.
+    """
+
+    def __init__(
+        self,
+        *,
+        gravity: float,
+        acc_noise: float,
+        gyr_noise: float,
+        acc_bias_walk: float,
+        gyr_bias_walk: float,
+        imu_in_lidar: Sequence[float] = (0.0, 0.0, 0.0),
+        integration_sigma: float = 1e-4,
+        prior_pose_sigmas: Sequence[float] = (1e-2,) * 6,
+        prior_velocity_sigma: float = 1e4,
+        prior_bias_sigma: float = 1e-3,
+        correction_sigmas: Sequence[float] = (0.05, 0.05, 0.05, 0.1, 0.1, 0.1),
+        degenerate_correction_sigmas: Sequence[float] = (1.0,) * 6,
+        reset_interval: int = 100,
+        max_speed: float = 30.0,
+        max_bias_norm: float = 1.0,
+        max_imu_gap: float = 0.1,
+        buffer_duration: float = 10.0,
+    ) -> None:
+        """Sigmas of poses are (roll, pitch, yaw in rad, x, y, z in m), GTSAM's Pose3 order.
+
+        ``max_imu_gap`` (s): a larger gap between IMU samples is counted in :attr:`stats`, and an
+        IMU stream that ends more than this before a correction re-initializes the graph.
+        ``buffer_duration`` (s): IMU kept while no lidar odometry arrives.
+        """
+        for name, value in (("gravity", gravity), ("acc_noise", acc_noise),
+                            ("gyr_noise", gyr_noise), ("acc_bias_walk", acc_bias_walk),
+                            ("gyr_bias_walk", gyr_bias_walk), ("max_imu_gap", max_imu_gap),
+                            ("buffer_duration", buffer_duration)):
+            if not (value > 0 and math.isfinite(value)):
+                raise ValueError(f"{name} = {value!r}: must be a positive number")
+        if reset_interval < 2:
+            raise ValueError(f"reset_interval = {reset_interval}: must be >= 2 keys")
+        self._pim_params = gtsam.PreintegrationParams.MakeSharedU(gravity)
+        self._pim_params.setAccelerometerCovariance(np.eye(3) * acc_noise ** 2)
+        self._pim_params.setGyroscopeCovariance(np.eye(3) * gyr_noise ** 2)
+        # error committed when integrating position from velocity (LIO-SAM's 1e-4)
+        self._pim_params.setIntegrationCovariance(np.eye(3) * integration_sigma ** 2)
+        self._prior_pose_noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(prior_pose_sigmas, float))
+        self._prior_vel_noise = gtsam.noiseModel.Isotropic.Sigma(3, prior_velocity_sigma)
+        self._prior_bias_noise = gtsam.noiseModel.Isotropic.Sigma(6, prior_bias_sigma)
+        self._correction_noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(correction_sigmas, float))
+        self._degenerate_noise = gtsam.noiseModel.Diagonal.Sigmas(
+            np.asarray(degenerate_correction_sigmas, float))
+        self._bias_walk = np.array([acc_bias_walk] * 3 + [gyr_bias_walk] * 3)
+        self._imu_in_lidar = np.asarray(imu_in_lidar, dtype=float).reshape(3)
+        self._lidar_to_imu = make_pose(np.eye(3), self._imu_in_lidar)
+        self._imu_to_lidar = make_pose(np.eye(3), -self._imu_in_lidar)
+        self.reset_interval = int(reset_interval)
+        self.max_speed = float(max_speed)
+        self.max_bias_norm = float(max_bias_norm)
+        self.max_imu_gap = float(max_imu_gap)
+        self.buffer_duration = float(buffer_duration)
+
+        self._buffer: deque[_Sample] = deque()
+        self._last_imu_t = -math.inf
+        self._last_sample: _Sample | None = None
+        self._last_correction_t = -math.inf
+        self._pim_imu = gtsam.PreintegratedImuMeasurements(self._pim_params, gtsam.imuBias.ConstantBias())
+        self._isam: gtsam.ISAM2 | None = None
+        self._key = 0
+        self._initialized = False
+        self._ready = False
+        self._state: gtsam.NavState | None = None
+        self._bias_est = gtsam.imuBias.ConstantBias()
+        self._state_t = -math.inf
+        self._last_lidar_pose = np.eye(4)
+        self.stats: dict[str, int] = {
+            "imu_samples": 0, "imu_rejected": 0, "imu_gaps": 0, "corrections": 0,
+            "initializations": 0, "failure_resets": 0, "graph_resets": 0,
+            "lidar_rejected": 0, "degenerate_corrections": 0,
+        }
+
+    # ------------------------------------------------------------------ state
+    @property
+    def ready(self) -> bool:
+        """True once one correction was optimized (LIO-SAM's doneFirstOpt): before it the
+        velocity is unknown and no IMU odometry is produced."""
+        return self._ready
+
+    @property
+    def state(self) -> NavStateEstimate | None:
+        """The optimized state at the last correction, or None before initialization."""
+        if self._state is None or not self._initialized:
+            return None
+        return NavStateEstimate(
+            t=self._state_t, pose=self._state.pose().matrix(),
+            velocity=np.asarray(self._state.velocity(), dtype=float).copy(),
+            acc_bias=np.asarray(self._bias_est.accelerometer(), dtype=float).copy(),
+            gyr_bias=np.asarray(self._bias_est.gyroscope(), dtype=float).copy())
+
+    # ------------------------------------------------------------------ IMU
+    def add_imu(self, t: float, acc: np.ndarray, gyr: np.ndarray) -> ImuOdometry | None:
+        """Buffer one IMU sample (m/s^2 and rad/s in the lidar axes) and, once :attr:`ready`,
+        return the IMU-rate odometry at ``t``. Raises ImuInputError for a sample whose time
+        does not increase or whose values are not finite (the sample is dropped and counted)."""
+        acc = np.asarray(acc, dtype=float).reshape(3)
+        gyr = np.asarray(gyr, dtype=float).reshape(3)
+        t = float(t)
+        if not (math.isfinite(t) and np.isfinite(acc).all() and np.isfinite(gyr).all()):
+            self.stats["imu_rejected"] += 1
+            raise ImuInputError(f"IMU sample at t={t!r} has non-finite values (acc {acc}, gyro "
+                                f"{gyr}): dropped; check the IMU driver")
+        if t <= self._last_imu_t:
+            self.stats["imu_rejected"] += 1
+            raise ImuInputError(
+                f"IMU sample at t={t:.6f} is not after the previous one at {self._last_imu_t:.6f} "
+                f"({t - self._last_imu_t:+.6f} s): dropped. Out-of-order or repeated IMU stamps "
+                "come from a driver without hardware stamps, a bag played twice, or a clock jump")
+        if t - self._last_imu_t > self.max_imu_gap and math.isfinite(self._last_imu_t):
+            self.stats["imu_gaps"] += 1
+        sample = _Sample(self._last_imu_t, t, acc, gyr)
+        self._last_imu_t = t
+        self._last_sample = sample
+        self.stats["imu_samples"] += 1
+        self._buffer.append(sample)
+        while self._buffer and self._buffer[0].t < t - self.buffer_duration:
+            self._buffer.popleft()
+        if not self._ready or t <= self._state_t:
+            return None
+        self._pim_imu.integrateMeasurement(acc, gyr, t - max(sample.t_prev, self._state_t))
+        return self._odometry(t, self._pim_imu.predict(self._state, self._bias_est), gyr)
+
+    # ------------------------------------------------------------------ lidar odometry
+    def add_lidar_odometry(self, t: float, pose: np.ndarray, *,
+                           degenerate: bool = False) -> CorrectionResult:
+        """Correct the estimate with the lidar pose ``T_odom_lidar`` (4x4) at time ``t``.
+
+        ``degenerate`` marks a degenerate scan-to-map result (LIO-SAM: pose.covariance[0] == 1):
+        its pose gets the loose correction noise. Raises ImuInputError for a time that does not
+        increase or a pose that is not a finite rigid transform."""
+        t = float(t)
+        pose = np.asarray(pose, dtype=float)
+        self._check_pose(t, pose)
+        if self._last_sample is None:
+            return CorrectionResult("waiting_for_imu", "no IMU received yet")
+        imu_pose = pose @ self._lidar_to_imu
+        if not self._initialized:
+            return self._initialize(t, imu_pose, "")
+        if self._last_imu_t < t - self.max_imu_gap:
+            return self._initialize(t, imu_pose, (
+                f"re-initialized: the newest IMU ({self._last_imu_t:.3f}) is {t - self._last_imu_t:.3f} s "
+                f"older than the lidar odometry ({t:.3f}); the IMU stream stopped or lags"))
+        if t - self._state_t > self.buffer_duration:
+            return self._initialize(t, imu_pose, (
+                f"re-initialized: no lidar odometry for {t - self._state_t:.1f} s "
+                f"(> {self.buffer_duration:.0f} s of IMU kept)"))
+
+        # LIO-SAM only checks the optimized speed, which tight IMU factors keep low when one
+        # lidar pose jumps; the jump itself is the clearer symptom
+        jump = float(np.linalg.norm(pose[:3, 3] - self._last_lidar_pose[:3, 3]))
+        implied_speed = jump / (t - self._state_t)
+        if implied_speed > self.max_speed:
+            return self._failure(
+                f"lidar odometry jumped {jump:.2f} m in {t - self._state_t:.3f} s (implies "
+                f"{implied_speed:.1f} m/s > {self.max_speed:g} m/s)")
+
+        if self._key >= self.reset_interval:
+            self._restart_graph_from_marginals()
+
+        # 1. IMU factor over exactly (previous correction, this correction], bias random walk,
+        #    pose prior from the lidar
+        pim = gtsam.PreintegratedImuMeasurements(self._pim_params, self._bias_est)
+        self._integrate_span(pim, self._state_t, t)
+        k = self._key
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.ImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), pim))
+        graph.add(gtsam.BetweenFactorConstantBias(
+            B(k - 1), B(k), gtsam.imuBias.ConstantBias(),
+            gtsam.noiseModel.Diagonal.Sigmas(math.sqrt(pim.deltaTij()) * self._bias_walk)))
+        if degenerate:
+            self.stats["degenerate_corrections"] += 1
+        graph.add(gtsam.PriorFactorPose3(X(k), _pose3(imu_pose),
+                                         self._degenerate_noise if degenerate else self._correction_noise))
+        predicted = pim.predict(self._state, self._bias_est)
+        values = gtsam.Values()
+        values.insert(X(k), predicted.pose())
+        values.insert(V(k), predicted.velocity())
+        values.insert(B(k), self._bias_est)
+        try:
+            self._isam.update(graph, values)
+            self._isam.update()
+            result = self._isam.calculateEstimate()
+        except RuntimeError as exc:  # gtsam's IndeterminantLinearSystemException and kin
+            return self._failure(f"the optimization failed ({exc})")
+        state = gtsam.NavState(result.atPose3(X(k)), result.atVector(V(k)))
+        bias = result.atConstantBias(B(k))
+
+        # 2. failure detection as LIO-SAM: a speed or a bias no IMU of this kind can have
+        speed = float(np.linalg.norm(state.velocity()))
+        acc_b = float(np.linalg.norm(bias.accelerometer()))
+        gyr_b = float(np.linalg.norm(bias.gyroscope()))
+        if not math.isfinite(speed) or speed > self.max_speed:
+            return self._failure(f"large velocity: estimated speed {speed:.1f} m/s > {self.max_speed:g} m/s")
+        if not (acc_b <= self.max_bias_norm and gyr_b <= self.max_bias_norm):
+            return self._failure(f"large bias: |acc bias| {acc_b:.3f} m/s^2, |gyro bias| {gyr_b:.3f} "
+                                 f"rad/s (limit {self.max_bias_norm:g})")
+        self._set_state(t, state, bias)
+        self._last_lidar_pose = pose
+        self._key += 1
+        self._ready = True
+        self.stats["corrections"] += 1
+        return CorrectionResult("corrected", "", self.state, self._repropagate())
+
+    # ------------------------------------------------------------------ prediction
+    def propagate(self, state: NavStateEstimate, times: np.ndarray, acc: np.ndarray,
+                  gyr: np.ndarray, t_end: float, *, zero_bias: bool = False) -> NavStateEstimate:
+        """Predict ``state`` forward to ``t_end`` with IMU only (samples (N,), (N, 3), (N, 3)
+        in time order, the first holding since ``state.t``), with the state's biases or with
+        zero biases. The same integration as the estimator's; used to evaluate it."""
+        acc_b = np.zeros(3) if zero_bias else state.acc_bias
+        gyr_b = np.zeros(3) if zero_bias else state.gyr_bias
+        bias = _bias(acc_b, gyr_b)
+        pim = gtsam.PreintegratedImuMeasurements(self._pim_params, bias)
+        times = np.asarray(times, dtype=float)
+        samples = [_Sample(tp, tt, a, w) for tp, tt, a, w in zip(
+            np.concatenate([[-math.inf], times[:-1]]), times, np.asarray(acc, float),
+            np.asarray(gyr, float))]
+        self._integrate_span(pim, state.t, t_end, samples)
+        out = pim.predict(gtsam.NavState(_pose3(state.pose), np.asarray(state.velocity, float)), bias)
+        return NavStateEstimate(t_end, out.pose().matrix(), np.asarray(out.velocity(), float),
+                                np.asarray(acc_b, float), np.asarray(gyr_b, float))
+
+    # ------------------------------------------------------------------ internals
+    def _check_pose(self, t: float, pose: np.ndarray) -> None:
+        problem = ""
+        if pose.shape != (4, 4) or not np.isfinite(pose).all() or not math.isfinite(t):
+            problem = "is not a finite 4x4 pose"
+        elif (np.abs(pose[:3, :3].T @ pose[:3, :3] - np.eye(3)).max() > 1e-3
+              or np.linalg.det(pose[:3, :3]) < 0):
+            problem = "has a rotation that is not orthonormal (unnormalized quaternion?)"
+        elif t <= self._last_correction_t:
+            problem = (f"is not after the previous one at {self._last_correction_t:.6f} "
+                       "(out-of-order odometry, a bag played twice, or a clock jump)")
+        if problem:
+            self.stats["lidar_rejected"] += 1
+            raise ImuInputError(f"lidar odometry at t={t!r} {problem}: ignored")
+        self._last_correction_t = t
+
+    def _integrate_span(self, pim: gtsam.PreintegratedImuMeasurements, t0: float, t1: float,
+                        samples: Sequence[_Sample] | None = None) -> None:
+        """Integrate the part of each sample's hold interval inside (t0, t1]; the newest
+        sample is held past its time when the samples end before t1."""
+        samples = self._buffer if samples is None else samples
+        last = None
+        for s in samples:
+            if s.t_prev >= t1:
+                break
+            dt = min(s.t, t1) - max(s.t_prev, t0)
+            if dt > 0:
+                pim.integrateMeasurement(s.acc, s.gyr, dt)
+            last = s
+        if last is None:
+            last = self._last_sample if samples is self._buffer else None
+        if last is not None and last.t < t1:
+            dt = t1 - max(last.t, t0)
+            if dt > 0:
+                pim.integrateMeasurement(last.acc, last.gyr, dt)
+
+    def _drop_samples_until(self, t: float) -> None:
+        while self._buffer and self._buffer[0].t <= t:
+            self._buffer.popleft()
+
+    def _set_state(self, t: float, state: gtsam.NavState, bias: gtsam.imuBias.ConstantBias) -> None:
+        self._state = state
+        self._bias_est = bias
+        self._state_t = t
+
+    def _new_isam(self) -> gtsam.ISAM2:
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(0.1)
+        params.relinearizeSkip = 1
+        return gtsam.ISAM2(params)
+
+    def _initialize(self, t: float, imu_pose: np.ndarray, message: str) -> CorrectionResult:
+        """Start the graph at this pose: a tight pose prior, zero velocity with a loose prior
+        (the velocity is learnt from the next corrections), zero bias."""
+        self._isam = self._new_isam()
+        graph = gtsam.NonlinearFactorGraph()
+        pose = _pose3(imu_pose)
+        zero_bias = gtsam.imuBias.ConstantBias()
+        graph.add(gtsam.PriorFactorPose3(X(0), pose, self._prior_pose_noise))
+        graph.add(gtsam.PriorFactorVector(V(0), np.zeros(3), self._prior_vel_noise))
+        graph.add(gtsam.PriorFactorConstantBias(B(0), zero_bias, self._prior_bias_noise))
+        values = gtsam.Values()
+        values.insert(X(0), pose)
+        values.insert(V(0), np.zeros(3))
+        values.insert(B(0), zero_bias)
+        self._isam.update(graph, values)
+        self._set_state(t, gtsam.NavState(pose, np.zeros(3)), zero_bias)
+        self._last_lidar_pose = imu_pose @ self._imu_to_lidar
+        self._drop_samples_until(t)
+        self._key = 1
+        self._initialized = True
+        self._ready = False
+        self.stats["initializations"] += 1
+        return CorrectionResult("initialized", message, self.state)
+
+    def _restart_graph_from_marginals(self) -> None:
+        """Rebuild the graph with the last state and its marginal covariances as priors."""
+        k = self._key - 1
+        pose_cov = self._isam.marginalCovariance(X(k))
+        vel_cov = self._isam.marginalCovariance(V(k))
+        bias_cov = self._isam.marginalCovariance(B(k))
+        self._isam = self._new_isam()
+        graph = gtsam.NonlinearFactorGraph()
+        gaussian = gtsam.noiseModel.Gaussian.Covariance
+        graph.add(gtsam.PriorFactorPose3(X(0), self._state.pose(), gaussian(pose_cov)))
+        graph.add(gtsam.PriorFactorVector(V(0), self._state.velocity(), gaussian(vel_cov)))
+        graph.add(gtsam.PriorFactorConstantBias(B(0), self._bias_est, gaussian(bias_cov)))
+        values = gtsam.Values()
+        values.insert(X(0), self._state.pose())
+        values.insert(V(0), self._state.velocity())
+        values.insert(B(0), self._bias_est)
+        self._isam.update(graph, values)
+        self._key = 1
+        self.stats["graph_resets"] += 1
+
+    def _failure(self, reason: str) -> CorrectionResult:
+        self._initialized = False
+        self._ready = False
+        self._state = None
+        self.stats["failure_resets"] += 1
+        return CorrectionResult("reset", f"IMU preintegration reset: {reason}; {RESET_CAUSES}. "
+                                         "It re-initializes at the next lidar odometry.")
+
+    def _repropagate(self) -> list[ImuOdometry]:
+        """Restart the IMU-rate integrator at the new state and run it over the IMU received
+        after the correction time."""
+        self._drop_samples_until(self._state_t)
+        self._pim_imu.resetIntegrationAndSetBias(self._bias_est)
+        out = [self._odometry(self._state_t, self._state,
+                              self._last_sample.gyr if self._last_sample is not None else np.zeros(3))]
+        for s in self._buffer:
+            self._pim_imu.integrateMeasurement(s.acc, s.gyr, s.t - max(s.t_prev, self._state_t))
+            out.append(self._odometry(s.t, self._pim_imu.predict(self._state, self._bias_est), s.gyr))
+        return out
+
+    def _odometry(self, t: float, state: gtsam.NavState, gyr: np.ndarray) -> ImuOdometry:
+        imu_pose = state.pose().matrix()
+        omega = gyr - self._bias_est.gyroscope()
+        # the lidar origin moves with the IMU plus the lever arm's rotation (np.cross costs
+        # 60 us per call, the skew product 2 us)
+        velocity = state.velocity() + imu_pose[:3, :3] @ (skew(omega) @ -self._imu_in_lidar)
+        return ImuOdometry(t, imu_pose @ self._imu_to_lidar, velocity, omega)
+
+
+class TransformFusion:
+    """LIO-SAM's transform fusion: the latest mapping odometry composed with the IMU odometry's
+    increment since its time, giving a smooth, IMU-rate pose that includes loop closures.
+
+    The increment is taken between the IMU odometry interpolated at the mapping odometry's time
+    and the newest IMU odometry. :meth:`rebase` replaces the IMU odometry history after a
+    correction, so that the increment does not contain the correction's jump.
+    """
+
+    def __init__(self, history: float = 5.0) -> None:
+        self.history = float(history)
+        self._times: deque[float] = deque()
+        self._poses: deque[np.ndarray] = deque()
+        self._lidar_t: float | None = None
+        self._lidar_pose: np.ndarray | None = None
+        # mapping pose @ inv(IMU odometry at its time): fixed until either side changes
+        self._offset: np.ndarray | None = None
+
+    def set_lidar_odometry(self, t: float, pose: np.ndarray) -> None:
+        """The latest mapping odometry ``T_odom_lidar`` at ``t`` (with loop closures)."""
+        self._lidar_t = float(t)
+        self._lidar_pose = np.asarray(pose, dtype=float)
+        self._offset = None
+
+    def rebase(self, odometry: Sequence[ImuOdometry]) -> None:
+        """Replace the history from ``odometry[0].t`` on by the re-propagated IMU odometry."""
+        if not odometry:
+            return
+        self._offset = None
+        t0 = odometry[0].t
+        while self._times and self._times[-1] >= t0:
+            self._times.pop()
+            self._poses.pop()
+        for o in odometry:
+            self._times.append(o.t)
+            self._poses.append(o.pose)
+
+    def add(self, odom: ImuOdometry) -> np.ndarray | None:
+        """Record one IMU odometry and return the fused pose at its time (None until a mapping
+        odometry arrived)."""
+        if self._times and odom.t <= self._times[-1]:
+            return None
+        self._times.append(odom.t)
+        self._poses.append(odom.pose)
+        # keep one pose at or before the mapping odometry's time, and at most `history` seconds
+        lidar_t = -math.inf if self._lidar_t is None else self._lidar_t
+        oldest = odom.t - self.history
+        while len(self._times) > 2 and (self._times[1] <= lidar_t or self._times[0] < oldest):
+            self._times.popleft()
+            self._poses.popleft()
+        if self._lidar_pose is None:
+            return None
+        if self._times[-1] <= self._lidar_t:
+            # the IMU odometry has not reached the mapping odometry's time yet
+            return self._lidar_pose @ pose_inverse(self._poses[-1]) @ odom.pose
+        if self._offset is None:
+            self._offset = self._lidar_pose @ pose_inverse(self._pose_at(self._lidar_t))
+        return self._offset @ odom.pose
+
+    def _pose_at(self, t: float) -> np.ndarray:
+        times = self._times
+        if t <= times[0]:
+            return self._poses[0]
+        if t >= times[-1]:
+            return self._poses[-1]
+        # the pose of interest is near the old end: search from there
+        i = 1
+        while times[i] < t:
+            i += 1
+        t0, t1 = times[i - 1], times[i]
+        p0, p1 = self._poses[i - 1], self._poses[i]
+        s = (t - t0) / (t1 - t0)
+        return make_pose(rot_slerp(p0[:3, :3], p1[:3, :3], s), (1 - s) * p0[:3, 3] + s * p1[:3, 3])
+
+
+def get_imu_preintegrator(params: "Params") -> ImuPreintegrator:
+    """The estimator with the IMU noises, gravity and lidar<-IMU translation of ``params``."""
+    return ImuPreintegrator(
+        gravity=params.imuGravity,
+        acc_noise=params.imuAccNoise,
+        gyr_noise=params.imuGyrNoise,
+        acc_bias_walk=params.imuAccBiasN,
+        gyr_bias_walk=params.imuGyrBiasN,
+        imu_in_lidar=params.extrinsic_trans,
+    )
