@@ -26,6 +26,7 @@ __all__ = [
     "ThresholdPolicyParams",
     "AdaptivePolicyParams",
     "BudgetPolicyParams",
+    "ScanToMapParams",
     "load_params",
     "params_from_flat",
     "flatten_params",
@@ -40,6 +41,7 @@ __all__ = [
 POLICY_TYPES = ("static", "threshold", "adaptive", "budget")
 SENSOR_TYPES = ("velodyne", "ouster", "livox")
 RATE_NORMALIZATIONS = ("none", "running_scale")
+DEGENERACY_CHECKS = ("first_iteration", "every_iteration")
 
 
 class ConfigError(ValueError):
@@ -108,6 +110,20 @@ class IntervalPolicyParams:
     threshold: ThresholdPolicyParams = field(default_factory=ThresholdPolicyParams)
     adaptive: AdaptivePolicyParams = field(default_factory=AdaptivePolicyParams)
     budget: BudgetPolicyParams = field(default_factory=BudgetPolicyParams)
+
+
+@dataclass
+class ScanToMapParams:
+    """Options of the scan-to-map registration (core/registration.py); defaults are LIO-SAM's."""
+
+    degeneracy_check: str = _p(
+        "first_iteration",
+        "'first_iteration' (LIO-SAM: degenerate directions decided once, from the prediction) or "
+        "'every_iteration' (re-decided each iteration: a poor prediction no longer freezes a "
+        "direction the scan does constrain)")
+    reject_linear_planes: bool = _p(
+        False, "also reject surface neighbourhoods that LIO-SAM's edge test calls a line "
+        "(one ring arc of a sparse map: the plane's tilt across it is noise)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -206,6 +222,7 @@ class Params:
 
     # This project
     interval_policy: IntervalPolicyParams = field(default_factory=IntervalPolicyParams)
+    scan_to_map: ScanToMapParams = field(default_factory=ScanToMapParams)
 
     # ----------------------------------------------------------------------------------------
     def validate(self) -> "Params":
@@ -281,6 +298,9 @@ def _validation_errors(p: Params) -> Iterable[str]:
         if getattr(p, name) < 0:
             yield f"{name} = {getattr(p, name)}: must be >= 0"
     yield from _policy_errors(p.interval_policy)
+    if p.scan_to_map.degeneracy_check not in DEGENERACY_CHECKS:
+        yield (f"scan_to_map.degeneracy_check = {p.scan_to_map.degeneracy_check!r}: use one of "
+               f"{', '.join(DEGENERACY_CHECKS)}")
 
 
 def _policy_errors(ip: IntervalPolicyParams) -> Iterable[str]:

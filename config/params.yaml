@@ -93,6 +93,11 @@
     globalMapVisualizationPoseDensity: 10.0
     globalMapVisualizationLeafSize: 1.0
 
+    # Scan-to-map registration options (this project; defaults are LIO-SAM's behaviour)
+    scan_to_map:
+      degeneracy_check: first_iteration    # first_iteration (LIO-SAM) | every_iteration
+      reject_linear_planes: false          # true: drop one-arc "planes" of a sparse map
+
     # Interval policy (thesis chapter 3). The policy files in config/policies/ override this.
     interval_policy:
       type: static                         # static | threshold | adaptive | budget

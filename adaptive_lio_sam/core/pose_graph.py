@@ -21,8 +21,6 @@ __all__ = [
     "PoseGraph",
     "PoseGraphNoise",
     "covariance_gtsam_to_ros",
-    "position_trace",
-    "orientation_trace",
 ]
 
 # LIO-SAM mapOptimization: rotation (rad^2) then translation (m^2)
@@ -55,16 +53,6 @@ def covariance_gtsam_to_ros(cov: np.ndarray, pose: np.ndarray) -> np.ndarray:
     rot[:3, :3] = r
     rot[3:, 3:] = r
     return rot @ c @ rot.T
-
-
-def position_trace(cov_ros: np.ndarray) -> float:
-    """trPCov of the thesis: trace of the position block (ROS order)."""
-    return float(np.trace(np.asarray(cov_ros)[:3, :3]))
-
-
-def orientation_trace(cov_ros: np.ndarray) -> float:
-    """trOCov of the thesis: trace of the orientation block (ROS order)."""
-    return float(np.trace(np.asarray(cov_ros)[3:, 3:]))
 
 
 class PoseGraph:

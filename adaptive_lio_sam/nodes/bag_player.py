@@ -13,7 +13,7 @@ scan k's header stamp, see :class:`~adaptive_lio_sam.nodes.base.ScanStatusReport
 """
 from __future__ import annotations
 
-from .base import SCAN_STATUS_TOPIC, run_node  # noqa: I001 - base keeps DDS on loopback before rclpy loads
+from .base import QOS_SCAN_STATUS, SCAN_STATUS_TOPIC, run_node  # noqa: I001 - base keeps DDS on loopback before rclpy loads
 
 import argparse
 import importlib
@@ -158,9 +158,8 @@ def publisher_qos(msgtype: str, latched: bool = False) -> QoSProfile:
 
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE)
-# Acks must not be lost: reliable, with room for a burst of statuses from every stage.
-STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
-                        reliability=ReliabilityPolicy.RELIABLE)
+# Acks must not be lost (see base.QOS_SCAN_STATUS)
+STATUS_QOS = QOS_SCAN_STATUS
 
 
 def _absolute(name: str) -> str:

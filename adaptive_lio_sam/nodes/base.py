@@ -33,6 +33,7 @@ __all__ = [
     "QOS_IMU",
     "QOS_INTERNAL",
     "QOS_LATCHED",
+    "QOS_SCAN_STATUS",
     "SCAN_STATUS_TOPIC",
 ]
 
@@ -53,6 +54,13 @@ QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 from ..topics import SCAN_STATUS as SCAN_STATUS_TOPIC  # noqa: E402
+
+# Scan statuses are acknowledgements (the lossless player waits for them): reliable, and
+# transient-local so that a subscriber whose match with a publisher completes a moment after
+# the first status still receives it.
+QOS_SCAN_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def declare_params(node: Node) -> Params:
@@ -92,8 +100,7 @@ class ScanStatusReporter:
 
     def __init__(self, node: Node) -> None:
         self._node = node
-        self._pub = node.create_publisher(DiagnosticArray, SCAN_STATUS_TOPIC,
-                                          QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE))
+        self._pub = node.create_publisher(DiagnosticArray, SCAN_STATUS_TOPIC, QOS_SCAN_STATUS)
         self.counts: dict[str, int] = {}
 
     def report(self, stamp_ns: int, outcome: str, *, reason: str = "", terminal: bool = False,

@@ -132,8 +132,8 @@ class ImageProjectionNode(Node):
         try:
             self._publish(self.pipeline.flush())
         except Exception as exc:  # noqa: BLE001 - shutting down: report, do not raise
-            self.get_logger().error(f"could not flush the last scans: {exc!r}")
-        self.get_logger().info(f"image projection counters: {self.pipeline.counters}")
+            print(f"[image_projection] could not flush the last scans: {exc!r}", flush=True)
+        print(f"[image_projection] counters: {self.pipeline.counters}", flush=True)
 
 
 def main(args=None) -> int:  # noqa: ANN001 - rclpy convention

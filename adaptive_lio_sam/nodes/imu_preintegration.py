@@ -178,11 +178,11 @@ class ImuPreintegrationNode(Node):
 
     def on_shutdown(self) -> None:
         s = self.core.stats
-        self.get_logger().info(
-            f"IMU messages {self.imu_messages} ({s['imu_rejected']} rejected, {s['imu_gaps']} gaps "
+        print(
+            f"[imu_preintegration] IMU messages {self.imu_messages} ({s['imu_rejected']} rejected, {s['imu_gaps']} gaps "
             f"> {self.core.max_imu_gap:g} s), mean CPU {self.cpu_per_imu_message * 1e6:.0f} us per "
             f"IMU message; corrections {s['corrections']}, initializations {s['initializations']}, "
-            f"failure resets {s['failure_resets']}")
+            f"failure resets {s['failure_resets']}", flush=True)
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -1,0 +1,292 @@
+"""One mapping cycle of LIO-SAM's mapOptimization, ROS-free.
+
+``MapOptimizer.process`` runs the steps of LIO-SAM's laserCloudInfoHandler once the gate opened:
+initial guess (IMU odometry increment, else IMU rotation increment), surrounding-keyframe local
+map, scan-to-map registration, keyframe selection, iSAM2 update with odometry / GPS / loop
+factors, pose correction. ``detect_loop`` is LIO-SAM's loop-closure thread body, called at
+``loopClosureFrequency`` by the node.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .cloud_info import ScanMeta
+from .geometry import pose_from_xyzrpy, pose_inverse, pose_to_xyzrpy
+from .gps import GpsFactorSource, GpsMeasurement, gps_source_from_params
+from .keyframes import KeyframeStore, keyframe_needed, surrounding_keyframes
+from .loop_closure import LoopClosure, LoopConstraint, loop_closure_from_params
+from .pose_graph import PoseGraph, covariance_gtsam_to_ros
+from .voxel import voxel_downsample
+from .local_map import LocalMap
+from .registration import (
+    RegistrationStatus,
+    ScanToMapRegistration,
+    registration_from_params,
+    transform_update,
+)
+
+__all__ = ["MapOptimizer", "CycleResult", "InitialGuess", "map_optimizer_from_params"]
+
+
+class InitialGuess:
+    """LIO-SAM's updateInitialGuess: the previous mapped pose moved by the IMU-odometry increment
+    since the previous cycle, else by the IMU attitude increment; the first scan takes the IMU
+    attitude (yaw only with ``use_imu_heading``)."""
+
+    def __init__(self, use_imu_heading: bool) -> None:
+        self.use_imu_heading = use_imu_heading
+        self._last_imu_odom: np.ndarray | None = None
+        self._last_imu_attitude: np.ndarray | None = None
+
+    def first_pose(self, meta: ScanMeta) -> np.ndarray:
+        if meta.imu_available:
+            yaw = meta.imu_yaw_init if self.use_imu_heading else 0.0
+            pose = pose_from_xyzrpy(0, 0, 0, meta.imu_roll_init, meta.imu_pitch_init, yaw)
+            self._last_imu_attitude = pose_from_xyzrpy(0, 0, 0, *meta.imu_rpy)
+            return pose
+        return np.eye(4)
+
+    def predict(self, current: np.ndarray, meta: ScanMeta) -> tuple[np.ndarray, str]:
+        attitude = pose_from_xyzrpy(0, 0, 0, *meta.imu_rpy) if meta.imu_available else None
+        if meta.odom_available:
+            odom = pose_from_xyzrpy(*meta.initial_guess)
+            if self._last_imu_odom is not None:
+                guess = current @ pose_inverse(self._last_imu_odom) @ odom
+                self._last_imu_odom = odom
+                self._last_imu_attitude = attitude
+                return guess, "imu_odometry"
+            self._last_imu_odom = odom
+        if attitude is not None and self._last_imu_attitude is not None:
+            guess = current @ pose_inverse(self._last_imu_attitude) @ attitude
+            self._last_imu_attitude = attitude
+            return guess, "imu_rotation"
+        if attitude is not None:
+            self._last_imu_attitude = attitude
+        return current.copy(), "previous_pose"
+
+
+@dataclass
+class CycleResult:
+    stamp: float
+    pose: np.ndarray                  # map <- lidar after the cycle (and any correction)
+    incremental_pose: np.ndarray      # LIO-SAM's odometry_incremental (no loop/GPS jumps)
+    guess_source: str
+    registration_status: str          # RegistrationStatus value, or "first_scan"
+    degenerate: bool
+    keyframe_index: int | None = None
+    covariance_ros: np.ndarray | None = None  # 6x6 (x, y, z, roll, pitch, yaw) after a keyframe
+    gps_factor: GpsMeasurement | None = None
+    loop_factors: int = 0
+    poses_corrected: bool = False
+    local_map_rebuilt: bool = False
+    n_corner: int = 0
+    n_surf: int = 0
+    iterations: int = 0
+    timings_ms: dict = field(default_factory=dict)
+
+
+class MapOptimizer:
+    def __init__(self, *, registration: ScanToMapRegistration, graph: PoseGraph,
+                 gps: GpsFactorSource | None, loop: LoopClosure | None,
+                 keyframe_dist: float, keyframe_angle: float, search_radius: float,
+                 keyframe_density: float, corner_leaf: float, surf_leaf: float,
+                 use_imu_heading: bool, imu_rpy_weight: float, rotation_tolerance: float,
+                 z_tolerance: float) -> None:
+        self.registration = registration
+        self.graph = graph
+        self.gps = gps
+        self.loop = loop
+        self.keyframes = KeyframeStore()
+        self.keyframe_dist = keyframe_dist
+        self.keyframe_angle = keyframe_angle
+        self.search_radius = search_radius
+        self.keyframe_density = keyframe_density
+        self.corner_leaf = corner_leaf
+        self.surf_leaf = surf_leaf
+        self.imu_rpy_weight = imu_rpy_weight
+        self.rotation_tolerance = rotation_tolerance
+        self.z_tolerance = z_tolerance
+        self._guess = InitialGuess(use_imu_heading)
+        self._pose: np.ndarray | None = None          # LIO-SAM's transformTobeMapped
+        self._incremental: np.ndarray | None = None   # LIO-SAM's increOdomAffine
+        self._local_map: LocalMap | None = None
+        self._local_map_key: tuple | None = None
+        self._pending_loops: list[LoopConstraint] = []
+        # every mapped scan: (stamp, keyframe it hangs from, pose relative to that keyframe)
+        self._scan_log: list[tuple[float, int, np.ndarray]] = []
+        self.n_cycles = 0
+        self.n_degenerate = 0
+        self.n_not_enough_features = 0
+
+    # ------------------------------------------------------------------ inputs
+    def add_gps_fix(self, fix) -> GpsMeasurement | None:  # noqa: ANN001 - sensors.GpsFix
+        return None if self.gps is None else self.gps.add_fix(fix)
+
+    # ------------------------------------------------------------------ the cycle
+    def process(self, stamp: float, corner: np.ndarray, surf: np.ndarray, meta: ScanMeta) -> CycleResult:
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        self.n_cycles += 1
+        # LIO-SAM's downsampleCurrentScan: the scan at the map's resolution
+        corner = voxel_downsample(corner, self.corner_leaf)
+        surf = voxel_downsample(surf, self.surf_leaf)
+        if self._pose is None:
+            guess, source = self._guess.first_pose(meta), "imu_attitude" if meta.imu_available else "identity"
+        else:
+            guess, source = self._guess.predict(self._pose, meta)
+        front = guess if self._pose is None else self._pose
+        timings["guess"] = (time.perf_counter() - t0) * 1e3
+
+        degenerate = False
+        iterations = 0
+        rebuilt = False
+        if len(self.keyframes) == 0:
+            status, pose = "first_scan", guess
+        else:
+            t1 = time.perf_counter()
+            rebuilt = self._update_local_map(stamp)
+            timings["local_map"] = (time.perf_counter() - t1) * 1e3
+            t1 = time.perf_counter()
+            res = self.registration.register(corner, surf, self._local_map, guess)
+            timings["registration"] = (time.perf_counter() - t1) * 1e3
+            status, degenerate, iterations = res.status.value, res.degenerate, res.iterations
+            pose = res.pose
+            if res.optimized:
+                pose = transform_update(
+                    pose, imu_roll_pitch=self._roll_pitch(meta), imu_rpy_weight=self.imu_rpy_weight,
+                    rotation_tolerance=self.rotation_tolerance, z_tolerance=self.z_tolerance)
+            elif res.status is RegistrationStatus.TOO_FEW_FEATURES:
+                self.n_not_enough_features += 1
+            if degenerate:
+                self.n_degenerate += 1
+        back = pose
+
+        # LIO-SAM's incremental odometry: this cycle's motion, unaffected by graph corrections
+        if self._incremental is None:
+            self._incremental = pose.copy()
+        else:
+            inc = self._incremental @ pose_inverse(front) @ back
+            self._incremental = transform_update(
+                inc, imu_roll_pitch=self._roll_pitch(meta), imu_rpy_weight=0.1,
+                rotation_tolerance=float("inf"), z_tolerance=float("inf"))
+
+        t1 = time.perf_counter()
+        result = CycleResult(stamp=stamp, pose=pose, incremental_pose=self._incremental.copy(),
+                             guess_source=source, registration_status=status,
+                             degenerate=degenerate, n_corner=len(corner), n_surf=len(surf),
+                             iterations=iterations, local_map_rebuilt=rebuilt, timings_ms=timings)
+        self._pose = pose
+        last_kf = self.keyframes.poses[-1] if len(self.keyframes) else None
+        if keyframe_needed(last_kf, pose, dist_threshold=self.keyframe_dist,
+                           angle_threshold=self.keyframe_angle):
+            self._add_keyframe(stamp, pose, corner, surf, result)
+        timings["graph"] = (time.perf_counter() - t1) * 1e3
+        kf = len(self.keyframes) - 1
+        self._scan_log.append((stamp, kf, pose_inverse(self.keyframes.poses[kf]) @ self._pose))
+        result.pose = self._pose.copy()
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        return result
+
+    @staticmethod
+    def _roll_pitch(meta: ScanMeta) -> tuple[float, float] | None:
+        return (meta.imu_roll_init, meta.imu_pitch_init) if meta.imu_available else None
+
+    def _update_local_map(self, stamp: float) -> bool:
+        idx = surrounding_keyframes(self.keyframes.positions, self.keyframes.stamps, stamp,
+                                    search_radius=self.search_radius, density=self.keyframe_density)
+        key = (self.keyframes.version, tuple(idx.tolist()))
+        if key == self._local_map_key and self._local_map is not None:
+            return False
+        corner_map, surf_map = self.keyframes.assemble(idx, self.corner_leaf, self.surf_leaf)
+        self._local_map = LocalMap(corner_map, surf_map)
+        self._local_map_key = key
+        return True
+
+    def _add_keyframe(self, stamp: float, pose: np.ndarray, corner: np.ndarray, surf: np.ndarray,
+                      result: CycleResult) -> None:
+        prev = self.keyframes.poses[-1] if len(self.keyframes) else None
+        index = self.graph.add_keyframe(pose, prev)
+        correction = False
+        if self.gps is not None and len(self.keyframes) > 0:
+            cov_prev = self.graph.marginal_covariance(index - 1)
+            m = self.gps.factor_for(stamp, first_keyframe_position=self.keyframes.positions[0],
+                                    current_position=pose[:3, 3],
+                                    pose_position_variances=np.diag(cov_prev)[3:5])
+            if m is not None:
+                self.graph.add_gps(index, m.enu, m.variances)
+                result.gps_factor = m
+                correction = True
+        for lc in self._pending_loops:
+            self.graph.add_loop(lc.index_from, lc.index_to, lc.relative_pose,
+                                np.full(6, max(lc.fitness, 1e-6)))
+            result.loop_factors += 1
+            correction = True
+        self._pending_loops.clear()
+        poses = self.graph.optimize(extra_updates=5 if correction else 0)
+        self.keyframes.add(stamp, poses[-1], corner, surf)
+        if correction:
+            # correctPoses: every keyframe moved; cached map clouds and local maps are stale
+            self.keyframes.set_poses(poses)
+            result.poses_corrected = True
+        self._pose = poses[-1].copy()
+        result.keyframe_index = index
+        result.covariance_ros = covariance_gtsam_to_ros(self.graph.marginal_covariance(index), self._pose)
+
+    # ------------------------------------------------------------------ loop closure
+    def detect_loop(self) -> LoopConstraint | None:
+        """Try to close a loop at the newest keyframe; an accepted loop is added to the graph with
+        the next keyframe (as LIO-SAM does)."""
+        if self.loop is None:
+            return None
+        lc = self.loop.detect(self.keyframes)
+        if lc is not None:
+            self._pending_loops.append(lc)
+        return lc
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def pose(self) -> np.ndarray | None:
+        return None if self._pose is None else self._pose.copy()
+
+    def keyframe_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.keyframes.stamps, self.keyframes.poses.copy()
+
+    def scan_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every mapped scan, each re-anchored on its keyframe's current (corrected) pose."""
+        if not self._scan_log:
+            return np.zeros(0), np.zeros((0, 4, 4))
+        kf_poses = self.keyframes.poses
+        stamps = np.array([s for s, _, _ in self._scan_log])
+        poses = np.stack([kf_poses[k] @ rel for _, k, rel in self._scan_log])
+        return stamps, poses
+
+    def global_map(self, corner_leaf: float = 0.0, surf_leaf: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        idx = np.arange(len(self.keyframes))
+        return self.keyframes.assemble(idx, corner_leaf, surf_leaf)
+
+    def local_map_points(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._local_map is None:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        return self._local_map.corner_points, self._local_map.surface_points
+
+
+def map_optimizer_from_params(params) -> MapOptimizer:  # noqa: ANN001 - config.Params
+    return MapOptimizer(
+        registration=registration_from_params(params),
+        graph=PoseGraph(),
+        gps=gps_source_from_params(params),
+        loop=loop_closure_from_params(params) if params.loopClosureEnableFlag else None,
+        keyframe_dist=params.surroundingkeyframeAddingDistThreshold,
+        keyframe_angle=params.surroundingkeyframeAddingAngleThreshold,
+        search_radius=params.surroundingKeyframeSearchRadius,
+        keyframe_density=params.surroundingKeyframeDensity,
+        corner_leaf=params.mappingCornerLeafSize,
+        surf_leaf=params.mappingSurfLeafSize,
+        use_imu_heading=params.useImuHeadingInitialization,
+        imu_rpy_weight=params.imuRPYWeight,
+        rotation_tolerance=params.rotation_tollerance,
+        z_tolerance=params.z_tollerance,
+    )

@@ -1,0 +1,344 @@
+"""map_optimization node: LIO-SAM's mapOptimization around core.map_optimization.
+
+Cloud infos from feature extraction go through the mapping gate (the interval from the interval
+policy node); opened scans run a mapping cycle in a worker thread, so that the executor keeps
+receiving messages: a scan that arrives while a cycle runs waits in a one-slot queue, and a newer
+one replaces it (reported as dropped, as LIO-SAM's depth-1 subscription would drop it silently).
+Every scan gets a terminal status on lio_sam/scan_status: processed, skipped (gate) or dropped.
+/tf comes from imu_preintegration (odometryFrame -> baselinkFrame at IMU rate, LIO-SAM's
+transformFusion) where tf2_ros is installed; the mapping odometry carries the same transform at
+the mapping rate.
+"""
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry, Path as PathMsg
+from rclpy.node import Node
+from sensor_msgs.msg import NavSatFix, PointCloud2
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from .. import topics
+from ..config import write_params_yaml
+from ..conversions import (
+    CloudLayoutError,
+    msgs_to_cloud_info,
+    navsatfix_to_fix,
+    odometry_msg,
+    path_msg,
+    pose_covariance_msg,
+    stamp_to_ns,
+    xyz_to_pointcloud2,
+)
+from ..core.cloud_info import LABEL_EDGE, LABEL_SURFACE
+from ..core.interval_policy import make_interval_policy, pose_covariance_traces
+from ..core.map_optimization import CycleResult, map_optimizer_from_params
+from ..core.mapping_gate import MappingGate
+from ..core.stamp_pairing import ExactStampPairer
+from ..core.evaluation import Trajectory, write_tum
+from ..core.voxel import voxel_downsample
+from .base import QOS_INTERNAL, QOS_LATCHED, QOS_SENSOR, ScanStatusReporter, declare_params, run_node
+
+class MapOptimizationNode(Node):
+    def __init__(self) -> None:
+        super().__init__("map_optimization")
+        self.params = p = declare_params(self)
+        self.core = map_optimizer_from_params(p)
+        policy = make_interval_policy(p)
+        self.gate = MappingGate(policy.initial_interval)
+        self.status = ScanStatusReporter(self)
+        self._lock = threading.Lock()       # guards self.core between worker and executor
+        self._pending: deque = deque(maxlen=1)
+        self._wake = threading.Condition()
+        self._stop = False
+        self._last_loop_attempt: float | None = None
+        self._cycles: list[dict] = []
+        self._scans: dict[str, int] = {"received": 0, "processed": 0, "skipped": 0, "dropped": 0}
+        self._out_dir = Path(p.savePCDDirectory or "lio_sam_map")
+        self._saved_once = False
+
+        self._pairer = ExactStampPairer(max_pending=20)
+        self.create_subscription(PointCloud2, topics.FEATURE_CLOUD_INFO, self._on_cloud, QOS_INTERNAL)
+        self.create_subscription(DiagnosticArray, topics.FEATURE_CLOUD_INFO + topics.META_SUFFIX,
+                                 self._on_meta, QOS_INTERNAL)
+        self.create_subscription(NavSatFix, p.gpsTopic, self._on_gps, QOS_SENSOR)
+        self.create_subscription(Float64, topics.POLICY_INTERVAL, self._on_interval, QOS_LATCHED)
+
+        self.pub_odom = self.create_publisher(Odometry, topics.MAPPING_ODOMETRY, QOS_INTERNAL)
+        self.pub_odom_inc = self.create_publisher(Odometry, topics.MAPPING_ODOMETRY_INCREMENTAL, QOS_INTERNAL)
+        self.pub_cov = self.create_publisher(PoseWithCovarianceStamped, topics.MAPPING_POSE_COVARIANCE,
+                                             QOS_INTERNAL)
+        self.pub_cost = self.create_publisher(Float64, topics.MAPPING_CYCLE_COST, QOS_INTERNAL)
+        self.pub_path = self.create_publisher(PathMsg, topics.MAPPING_PATH, QOS_LATCHED)
+        self.pub_registered = self.create_publisher(PointCloud2, topics.MAPPING_CLOUD_REGISTERED, QOS_INTERNAL)
+        self.pub_local_map = self.create_publisher(PointCloud2, topics.MAPPING_MAP_LOCAL, QOS_LATCHED)
+        self.pub_global_map = self.create_publisher(PointCloud2, topics.MAPPING_MAP_GLOBAL, QOS_LATCHED)
+        self.pub_keyframes = self.create_publisher(PointCloud2, topics.MAPPING_KEYFRAMES, QOS_LATCHED)
+        self.create_service(Trigger, topics.MAPPING_SAVE_MAP, self._on_save_map)
+        self.create_timer(5.0, self._publish_global_map)
+
+        self._worker = threading.Thread(target=self._work, name="mapping", daemon=True)
+        self._worker.start()
+        self.get_logger().info(
+            f"map optimization ready: policy {p.interval_policy.type}, start interval "
+            f"{self.gate.interval:.2f} s, loop closure {'on' if p.loopClosureEnableFlag else 'off'}, "
+            f"saving to {self._out_dir}")
+
+    # ------------------------------------------------------------------ inputs
+    def _on_cloud(self, msg: PointCloud2) -> None:
+        pair = self._pairer.add_first(stamp_to_ns(msg.header.stamp), msg)
+        if pair is not None:
+            self._on_pair(*pair)
+
+    def _on_meta(self, msg: DiagnosticArray) -> None:
+        pair = self._pairer.add_second(stamp_to_ns(msg.header.stamp), msg)
+        if pair is not None:
+            self._on_pair(*pair)
+
+    def _on_pair(self, cloud: PointCloud2, meta: DiagnosticArray) -> None:
+        self._scans["received"] += 1
+        stamp_ns = stamp_to_ns(cloud.header.stamp)
+        try:
+            ci = msgs_to_cloud_info(cloud, meta)
+        except CloudLayoutError as exc:
+            self._drop(stamp_ns, f"unreadable cloud info: {exc}")
+            return
+        with self._wake:
+            if self._pending:
+                old = self._pending[0]
+                self._drop(old.stamp_ns, "mapping busy: a newer scan arrived while waiting")
+            self._pending.append(ci)
+            self._wake.notify()
+
+    def _on_gps(self, msg: NavSatFix) -> None:
+        with self._lock:
+            self.core.add_gps_fix(navsatfix_to_fix(msg))
+
+    def _on_interval(self, msg: Float64) -> None:
+        if not self.gate.set_interval(msg.data):
+            self.get_logger().warning(f"ignoring invalid mapping interval {msg.data!r} from the policy")
+
+    def _drop(self, stamp_ns: int, reason: str) -> None:
+        self._scans["dropped"] += 1
+        self.status.report(stamp_ns, "dropped", reason=reason, terminal=True)
+        self.get_logger().warning(f"scan {stamp_ns * 1e-9:.3f} dropped: {reason}",
+                                  throttle_duration_sec=5.0)
+
+    # ------------------------------------------------------------------ worker
+    def _work(self) -> None:
+        while True:
+            with self._wake:
+                while not self._pending and not self._stop:
+                    self._wake.wait(0.5)
+                if self._stop:
+                    return
+                ci = self._pending.popleft()
+            try:
+                self._handle(ci)
+            except Exception as exc:  # noqa: BLE001 - one bad scan must not kill mapping
+                self.get_logger().error(f"mapping cycle failed for scan {ci.stamp:.3f}: {exc!r}")
+                self._drop(ci.stamp_ns, f"mapping cycle error: {exc!r}")
+
+    def _handle(self, ci) -> None:  # noqa: ANN001 - CloudInfo
+        if not self.gate.should_run(ci.stamp_ns):
+            self._scans["skipped"] += 1
+            self.status.report(ci.stamp_ns, "skipped", reason="mapping interval", terminal=True,
+                               interval=f"{self.gate.interval:.3f}")
+            return
+        corner = ci.xyz(LABEL_EDGE)
+        surf = ci.xyz(LABEL_SURFACE)
+        wall0, cpu0 = time.perf_counter(), time.thread_time()
+        with self._lock:
+            res = self.core.process(ci.stamp, corner, surf, ci.meta)
+        wall_ms = (time.perf_counter() - wall0) * 1e3
+        cpu_s = time.thread_time() - cpu0
+        loop_ms = self._maybe_detect_loop(ci.stamp)
+        self._scans["processed"] += 1
+        self._record_cycle(ci.stamp, res, wall_ms, cpu_s, loop_ms)
+        self._publish_cycle(ci, res, cpu_s)
+        self.status.report(ci.stamp_ns, "processed", terminal=True,
+                           registration=res.registration_status,
+                           degenerate=int(res.degenerate),
+                           keyframe=-1 if res.keyframe_index is None else res.keyframe_index,
+                           cycle_ms=f"{wall_ms:.1f}")
+        if res.registration_status == "too_few_features":
+            self.get_logger().warning(
+                f"scan {ci.stamp:.3f}: not enough features ({res.n_corner} edge, {res.n_surf} "
+                "surface): kept the IMU prediction", throttle_duration_sec=5.0)
+        if res.degenerate:
+            self.get_logger().warning(
+                f"scan {ci.stamp:.3f}: degenerate scan-to-map problem; the prediction is kept "
+                "along the unconstrained directions", throttle_duration_sec=5.0)
+
+    def _maybe_detect_loop(self, stamp: float) -> float:
+        p = self.params
+        if not p.loopClosureEnableFlag:
+            return 0.0
+        if self._last_loop_attempt is not None and stamp - self._last_loop_attempt < 1.0 / p.loopClosureFrequency:
+            return 0.0
+        self._last_loop_attempt = stamp
+        t0 = time.perf_counter()
+        with self._lock:
+            lc = self.core.detect_loop()
+        if lc is not None:
+            self.get_logger().info(
+                f"loop closure: keyframe {lc.index_from} -> {lc.index_to}, fitness {lc.fitness:.3f}")
+        return (time.perf_counter() - t0) * 1e3
+
+    def _record_cycle(self, stamp: float, res: CycleResult, wall_ms: float, cpu_s: float,
+                      loop_ms: float) -> None:
+        row = {
+            "stamp": stamp, "wall_ms": round(wall_ms, 3), "cpu_ms": round(cpu_s * 1e3, 3),
+            "loop_ms": round(loop_ms, 3), "interval": self.gate.interval,
+            "registration": res.registration_status, "degenerate": int(res.degenerate),
+            "guess": res.guess_source, "keyframe": -1 if res.keyframe_index is None else res.keyframe_index,
+            "n_corner": res.n_corner, "n_surf": res.n_surf, "iterations": res.iterations,
+            "gps_factor": int(res.gps_factor is not None), "loop_factors": res.loop_factors,
+            "x": float(res.pose[0, 3]), "y": float(res.pose[1, 3]), "z": float(res.pose[2, 3]),
+        }
+        if res.covariance_ros is not None:
+            row["trPCov"], row["trOCov"] = pose_covariance_traces(res.covariance_ros)
+        row.update({f"t_{k}_ms": round(v, 3) for k, v in res.timings_ms.items()})
+        self._cycles.append(row)
+
+    # ------------------------------------------------------------------ outputs
+    def _publish_cycle(self, ci, res: CycleResult, cpu_s: float) -> None:  # noqa: ANN001
+        p = self.params
+        stamp_ns = ci.stamp_ns
+        self.pub_odom.publish(odometry_msg(stamp_ns, p.odometryFrame, p.lidarFrame, res.pose))
+        inc = odometry_msg(stamp_ns, p.odometryFrame, p.lidarFrame, res.incremental_pose)
+        cov = list(inc.pose.covariance)
+        cov[0] = 1.0 if res.degenerate else 0.0
+        inc.pose.covariance = cov
+        self.pub_odom_inc.publish(inc)
+        self.pub_cost.publish(Float64(data=float(cpu_s)))
+        if res.covariance_ros is not None:
+            self.pub_cov.publish(pose_covariance_msg(stamp_ns, p.mapFrame, res.pose, res.covariance_ros))
+        if res.keyframe_index is not None:
+            with self._lock:
+                stamps, poses = self.core.keyframe_trajectory()
+            stamps_ns = [int(round(s * 1e9)) for s in stamps]
+            self.pub_path.publish(path_msg(stamp_ns, p.odometryFrame, stamps_ns, poses))
+            if self.pub_keyframes.get_subscription_count():
+                self.pub_keyframes.publish(xyz_to_pointcloud2(poses[:, :3, 3], stamp_ns, p.odometryFrame))
+        if self.pub_registered.get_subscription_count():
+            xyz = ci.xyz()
+            world = xyz @ res.pose[:3, :3].T + res.pose[:3, 3]
+            self.pub_registered.publish(xyz_to_pointcloud2(world, stamp_ns, p.odometryFrame))
+        if res.local_map_rebuilt and self.pub_local_map.get_subscription_count():
+            with self._lock:
+                corner, surf = self.core.local_map_points()
+            self.pub_local_map.publish(xyz_to_pointcloud2(np.concatenate([corner, surf]), stamp_ns,
+                                                          p.odometryFrame))
+
+    def _publish_global_map(self) -> None:
+        if not self.pub_global_map.get_subscription_count():
+            return
+        p = self.params
+        with self._lock:
+            if len(self.core.keyframes) == 0:
+                return
+            stamps, poses = self.core.keyframe_trajectory()
+            center = poses[-1, :3, 3]
+            near = np.flatnonzero(np.linalg.norm(poses[:, :3, 3] - center, axis=1)
+                                  <= p.globalMapVisualizationSearchRadius)
+            keep = near[np.unique(np.floor(poses[near, :3, 3] / p.globalMapVisualizationPoseDensity),
+                                  axis=0, return_index=True)[1]]
+            corner, surf = self.core.keyframes.assemble(np.sort(keep), 0.0, 0.0)
+        pts = voxel_downsample(np.concatenate([corner, surf]), p.globalMapVisualizationLeafSize)
+        self.pub_global_map.publish(xyz_to_pointcloud2(pts, int(round(stamps[-1] * 1e9)), p.odometryFrame))
+
+    # ------------------------------------------------------------------ saving
+    def save(self, out_dir: Path, resolution: float) -> list[Path]:
+        """Maps, trajectories, GPS track, cycle log and parameters into ``out_dir``."""
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with self._lock:
+            scan_stamps, scan_poses = self.core.scan_trajectory()
+            kf_stamps, kf_poses = self.core.keyframe_trajectory()
+            corner, surf = self.core.global_map(resolution, resolution)
+            gps = list(self.core.gps.history) if self.core.gps is not None else []
+            datum = self.core.gps.enu.datum if self.core.gps is not None and self.core.gps.enu else None
+            summary = {
+                "scans": dict(self._scans), "mapping_cycles": self.core.n_cycles,
+                "keyframes": len(self.core.keyframes), "degenerate_cycles": self.core.n_degenerate,
+                "not_enough_features_cycles": self.core.n_not_enough_features,
+                "gps_factors": self.core.graph.n_gps_factors,
+                "loop_factors": self.core.graph.n_loop_factors,
+                "loop_attempts": self.core.loop.n_attempts if self.core.loop else 0,
+                "gps_datum_lla": datum, "keyframe_cloud_mb": self.core.keyframes.cloud_bytes() / 1e6,
+            }
+        written = []
+        for name, stamps, poses in (("trajectory.tum", scan_stamps, scan_poses),
+                                    ("keyframes.tum", kf_stamps, kf_poses)):
+            write_tum(Trajectory(stamps, poses), out_dir / name)
+            written.append(out_dir / name)
+        written += self._write_pcd(out_dir / "map_corner.pcd", corner)
+        written += self._write_pcd(out_dir / "map_surf.pcd", surf)
+        written += self._write_pcd(out_dir / "map_global.pcd", np.concatenate([corner, surf]))
+        gps_path = out_dir / "gps_enu.csv"
+        with gps_path.open("w") as f:
+            f.write("# t east north up var_east var_north var_up (datum: first fix)\n")
+            for m in gps:
+                f.write(f"{m.t:.9f} {m.enu[0]:.4f} {m.enu[1]:.4f} {m.enu[2]:.4f} "
+                        f"{m.variances[0]:.4f} {m.variances[1]:.4f} {m.variances[2]:.4f}\n")
+        written.append(gps_path)
+        cycles_path = out_dir / "mapping_cycles.jsonl"
+        with cycles_path.open("w") as f:
+            for row in self._cycles:
+                f.write(json.dumps(row) + "\n")
+        written.append(cycles_path)
+        (out_dir / "mapping_summary.json").write_text(json.dumps(summary, indent=2))
+        written.append(out_dir / "mapping_summary.json")
+        write_params_yaml(self.params, out_dir / "params_effective.yaml")
+        written.append(out_dir / "params_effective.yaml")
+        return written
+
+    @staticmethod
+    def _write_pcd(path: Path, xyz: np.ndarray) -> list[Path]:
+        import open3d as o3d
+
+        pc = o3d.geometry.PointCloud()
+        pc.points = o3d.utility.Vector3dVector(np.asarray(xyz, dtype=np.float64))
+        o3d.io.write_point_cloud(str(path), pc, write_ascii=False)
+        return [path]
+
+    def _on_save_map(self, request, response):  # noqa: ANN001
+        try:
+            files = self.save(self._out_dir, self.params.saveMapResolution)
+            response.success = True
+            response.message = f"saved {len(files)} files to {self._out_dir}"
+        except OSError as exc:
+            response.success = False
+            response.message = f"could not save to {self._out_dir}: {exc}"
+        return response
+
+    def on_shutdown(self) -> None:
+        """Finish the running cycle, then write everything (Ctrl-C / SIGTERM keep the results)."""
+        with self._wake:
+            self._stop = True
+            self._wake.notify()
+        self._worker.join(timeout=30.0)
+        s = self._scans
+        print(f"[map_optimization] scans received {s['received']}, processed {s['processed']}, "
+              f"skipped {s['skipped']}, dropped {s['dropped']}; keyframes {len(self.core.keyframes)}",
+              flush=True)
+        if self.params.savePCD:
+            files = self.save(self._out_dir, self.params.saveMapResolution)
+            print(f"[map_optimization] saved {len(files)} files to {self._out_dir}", flush=True)
+
+
+def main(args=None) -> int:  # noqa: ANN001
+    return run_node(MapOptimizationNode, args, prog="map_optimization")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,143 @@
+"""What slam_run watches while a bag plays: scan statuses, interval-policy diagnostics, and the
+CPU and resident memory of every node process (sampled with psutil at 1 Hz)."""
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections import defaultdict
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+import psutil  # noqa: E402
+import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+
+from ..config import Params  # noqa: E402
+from ..conversions import stamp_to_ns  # noqa: E402
+from ..nodes.base import QOS_SCAN_STATUS  # noqa: E402
+from ..topics import POLICY_DIAGNOSTICS, SCAN_STATUS  # noqa: E402
+
+__all__ = ["RunMonitor"]
+
+
+class RunMonitor:
+    def __init__(self, params: Params, sample_period: float = 1.0) -> None:
+        self.params = params
+        self.sample_period = sample_period
+        self.scan_status: dict[int, dict] = defaultdict(dict)   # stamp_ns -> node -> outcome
+        self.terminal: dict[int, tuple[str, str, str]] = {}     # stamp_ns -> (node, outcome, reason)
+        self.policy: list[dict] = []
+        self.resources: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
+        self.cpu_seconds: dict[str, float] = {}
+        self._procs: dict[str, psutil.Process] = {}
+        self._last_status_wall = time.monotonic()
+        self._stop_sampling = threading.Event()
+        self._t0 = time.monotonic()
+        self.missing_endpoints: list[str] = []
+        self._context = rclpy.Context()
+        rclpy.init(context=self._context)
+        self.node = rclpy.create_node("slam_monitor", context=self._context)
+        qos = QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE)
+        self.node.create_subscription(DiagnosticArray, SCAN_STATUS, self._on_status, QOS_SCAN_STATUS)
+        self.node.create_subscription(DiagnosticArray, POLICY_DIAGNOSTICS, self._on_policy, qos)
+        self._executor = SingleThreadedExecutor(context=self._context)
+        self._executor.add_node(self.node)
+        self._spin = threading.Thread(target=self._spin_forever, daemon=True)
+        self._sampler = threading.Thread(target=self._sample_forever, daemon=True)
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self, procs: dict) -> None:
+        for name, p in procs.items():
+            self.watch(name, p)
+        self._spin.start()
+        self._sampler.start()
+
+    def watch(self, name: str, popen) -> None:  # noqa: ANN001 - subprocess.Popen
+        try:
+            proc = psutil.Process(popen.pid)
+            proc.cpu_percent(None)  # prime: the first call always returns 0
+            self._procs[name] = proc
+        except psutil.Error:
+            pass
+
+    def _spin_forever(self) -> None:
+        while self._context.ok():
+            try:
+                self._executor.spin_once(timeout_sec=0.1)
+            except Exception:  # noqa: BLE001 - context shutting down
+                return
+
+    def _sample_forever(self) -> None:
+        while not self._stop_sampling.wait(self.sample_period):
+            now = time.monotonic() - self._t0
+            for name, proc in list(self._procs.items()):
+                try:
+                    with proc.oneshot():
+                        cpu = proc.cpu_percent(None)
+                        rss = proc.memory_info().rss / 1e6
+                        t = proc.cpu_times()
+                    self.cpu_seconds[name] = t.user + t.system
+                    self.resources[name].append((round(now, 2), round(cpu, 1), round(rss, 1)))
+                except psutil.Error:
+                    continue
+
+    def stop_sampling(self) -> None:
+        self._stop_sampling.set()
+
+    def shutdown(self) -> None:
+        self._stop_sampling.set()
+        try:
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self._context)
+
+    # ------------------------------------------------------------------ waiting
+    def wait_for_graph(self, needs: dict[str, tuple[int, int]], timeout: float, children,  # noqa: ANN001
+                       settle: float = 1.0) -> bool:
+        """Until every topic has its (publishers, subscribers), then ``settle`` seconds more:
+        this process seeing an endpoint does not mean its peers have matched it yet, and a
+        message published before the match is lost."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if all(self.node.count_publishers(t) >= pub and self.node.count_subscribers(t) >= sub
+                   for t, (pub, sub) in needs.items()):
+                time.sleep(settle)
+                return True
+            if children.dead():
+                return False
+            time.sleep(0.2)
+        missing = [t for t, (pub, sub) in needs.items()
+                   if self.node.count_publishers(t) < pub or self.node.count_subscribers(t) < sub]
+        self.missing_endpoints = missing
+        return False
+
+    def wait_until_drained(self, quiet_seconds: float, max_seconds: float) -> None:
+        """Until no scan status came for ``quiet_seconds`` (the last scans are through)."""
+        deadline = time.monotonic() + max_seconds
+        while time.monotonic() < deadline:
+            if time.monotonic() - self._last_status_wall > quiet_seconds:
+                return
+            time.sleep(0.1)
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_status(self, msg: DiagnosticArray) -> None:
+        self._last_status_wall = time.monotonic()
+        stamp = stamp_to_ns(msg.header.stamp)
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            self.scan_status[stamp][st.name] = st.message
+            if values.get("terminal") == "1":
+                self.terminal[stamp] = (st.name, st.message, values.get("reason", ""))
+
+    def _on_policy(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            row = {"stamp": stamp_to_ns(msg.header.stamp) * 1e-9, "policy": st.message}
+            for kv in st.values:
+                try:
+                    row[kv.key] = float(kv.value)
+                except ValueError:
+                    row[kv.key] = kv.value
+            self.policy.append(row)

@@ -1,0 +1,143 @@
+"""MapOptimizer on an analytic scene: ground, four walls and poles, sampled around a sensor that
+drives a circle. Features are given directly (pole points as edges, plane points as surfaces)
+so that these tests check the mapping logic, not the front end."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from adaptive_lio_sam.config import Params
+from adaptive_lio_sam.core.cloud_info import ScanMeta
+from adaptive_lio_sam.core.geometry import pose_from_xyzrpy, pose_inverse, rot_to_rpy, transform_points
+from adaptive_lio_sam.core.gps import GpsFactorSource
+from adaptive_lio_sam.core.map_optimization import map_optimizer_from_params
+from adaptive_lio_sam.core.mapping_gate import MappingGate
+from adaptive_lio_sam.core.pose_graph import covariance_gtsam_to_ros
+
+RNG = np.random.default_rng(7)
+POLES = RNG.uniform(-18, 18, size=(40, 2))
+
+
+def scene_points(center: np.ndarray, rng: np.random.Generator, radius: float = 25.0):
+    """World-frame surface and edge points within ``radius`` of ``center``."""
+    n = 3000
+    ground = np.column_stack([center[:2] + rng.uniform(-radius, radius, (n, 2)), np.zeros(n)])
+    walls = []
+    for axis, value in ((0, -20.0), (0, 20.0), (1, -20.0), (1, 20.0)):
+        w = np.column_stack([rng.uniform(-20, 20, 800), rng.uniform(-20, 20, 800), rng.uniform(0, 4, 800)])
+        w[:, axis] = value
+        walls.append(w)
+    surf = np.concatenate([ground] + walls)
+    edges = np.concatenate([np.column_stack([np.full(30, x), np.full(30, y), np.linspace(0.2, 3.5, 30)])
+                            for x, y in POLES])
+    keep_s = np.linalg.norm(surf[:, :2] - center[:2], axis=1) < radius
+    keep_e = np.linalg.norm(edges[:, :2] - center[:2], axis=1) < radius
+    noise = lambda k: rng.normal(0, 0.01, (k, 3))  # noqa: E731 - 1 cm sensor noise
+    return surf[keep_s] + noise(keep_s.sum()), edges[keep_e] + noise(keep_e.sum())
+
+
+def true_pose(t: float) -> np.ndarray:
+    # circle of radius 8 m at 1.6 m/s, sensor 1.5 m above the ground, heading along the path
+    w = 0.2
+    return pose_from_xyzrpy(8 * np.cos(w * t), 8 * np.sin(w * t), 1.5, 0.0, 0.0, w * t + np.pi / 2)
+
+
+def run(params: Params, duration: float, gps: bool = False):
+    opt = map_optimizer_from_params(params)
+    rng = np.random.default_rng(1)
+    truth, results = [], []
+    for k in range(int(duration * 10)):
+        t = 0.1 * k
+        pose = true_pose(t)
+        surf_w, edge_w = scene_points(pose[:3, 3], rng)
+        inv = pose_inverse(pose)
+        if gps and k % 10 == 0:
+            from adaptive_lio_sam.core.sensors import GpsFix
+            from adaptive_lio_sam.core.geodesy import LocalENU
+            enu = LocalENU(40.0, -74.0, 10.0)
+            if opt.gps.enu is None:
+                opt.gps.enu = enu  # the datum of this test: the world origin
+            lla = enu.to_lla(pose[:3, 3] + rng.normal(0, 0.3, 3))
+            opt.add_gps_fix(GpsFix(t, lla[0], lla[1], lla[2], np.diag([0.09, 0.09, 0.25])))
+        res = opt.process(t, transform_points(inv, edge_w), transform_points(inv, surf_w), ScanMeta())
+        truth.append(pose)
+        results.append(res)
+    return opt, np.array(truth), results
+
+
+@pytest.fixture(scope="module")
+def circle_run():
+    p = Params()
+    p.loopClosureEnableFlag = False
+    return run(p, 6.0)
+
+
+def test_trajectory_follows_the_truth(circle_run):
+    opt, truth, results = circle_run
+    est = np.stack([r.pose for r in results])
+    # the map frame is the first pose: compare in that frame
+    rel_est = np.einsum("ij,njk->nik", pose_inverse(est[0]), est)
+    rel_true = np.einsum("ij,njk->nik", pose_inverse(truth[0]), truth)
+    pos_err = np.linalg.norm(rel_est[:, :3, 3] - rel_true[:, :3, 3], axis=1)
+    # 1 cm point noise on thousands of points: the registration is good to a few mm; 3 cm
+    # leaves room for the first-scan map being built from one noisy scan
+    assert pos_err.max() < 0.03, pos_err.max()
+    yaw_err = np.abs(rot_to_rpy(np.einsum("nji,njk->nik", rel_true[:, :3, :3], rel_est[:, :3, :3]))).max()
+    assert yaw_err < np.radians(0.3)
+    assert all(r.registration_status in ("first_scan", "converged", "max_iterations") for r in results)
+
+
+def test_keyframes_every_metre_and_covariance_grows(circle_run):
+    opt, truth, results = circle_run
+    kfs = [r for r in results if r.keyframe_index is not None]
+    # 9.6 m of path at 1.6 m/s with a keyframe per 1 m (or 0.2 rad of turn: 0.2 rad/s here,
+    # so the turn threshold fires each second too): about one per second plus the first
+    assert 6 <= len(kfs) <= 12
+    tr = [np.trace(r.covariance_ros[:3, :3]) for r in kfs]
+    assert all(np.all(np.linalg.eigvalsh(r.covariance_ros) > 0) for r in kfs)
+    # odometry-only chain: the latest pose's uncertainty can only grow
+    assert all(b >= a - 1e-9 for a, b in zip(tr, tr[1:]))
+
+
+def test_mapped_scan_trajectory_matches_cycle_poses(circle_run):
+    opt, truth, results = circle_run
+    stamps, poses = opt.scan_trajectory()
+    assert len(stamps) == len(results)
+    assert np.allclose(poses[-1], results[-1].pose, atol=1e-9)
+
+
+def test_gps_factors_follow_lio_sam_rules():
+    p = Params()
+    p.loopClosureEnableFlag = False
+    opt, truth, results = run(p, 8.0, gps=True)
+    used = [r.gps_factor for r in results if r.gps_factor is not None]
+    assert used, "the 1e8 translation prior makes the pose variance exceed poseCovThreshold"
+    # none before 5 m from the first keyframe, and at least 5 m between used fixes
+    first = truth[0][:3, 3]
+    for r in results:
+        if r.gps_factor is not None:
+            assert np.linalg.norm(r.pose[:3, 3] - first) >= 4.5
+    pos = np.array([m.enu for m in used])
+    assert np.all(np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1) >= 5.0 - 1e-9)
+    assert all(np.all(m.variances >= 1.0) for m in used)  # LIO-SAM floors variances at 1 m^2
+
+
+def test_gate_opens_on_the_interval_with_jitter_tolerance():
+    gate = MappingGate(0.1)
+    stamps = (np.arange(20) * 0.0999e9).astype(int)  # a 10 Hz lidar whose clock runs fast
+    assert sum(gate.should_run(int(s)) for s in stamps) == 20
+    gate = MappingGate(1.0)
+    stamps = (np.arange(31) * 0.1e9).astype(int)
+    assert sum(gate.should_run(int(s)) for s in stamps) == 4   # t = 0, 1, 2, 3
+    assert not gate.set_interval(-1.0) and not gate.set_interval(float("nan"))
+    assert gate.interval == 1.0
+
+
+def test_covariance_conversion_to_ros_order():
+    # GTSAM order (rot, trans): give rotation variances 1, 2, 3 and translation 10, 20, 30
+    cov = np.diag([1.0, 2.0, 3.0, 10.0, 20.0, 30.0])
+    ros = covariance_gtsam_to_ros(cov, np.eye(4))
+    assert np.allclose(np.diag(ros), [10, 20, 30, 1, 2, 3])
+    # a 90 deg yaw swaps the body x/y variances in the parent frame
+    ros = covariance_gtsam_to_ros(cov, pose_from_xyzrpy(0, 0, 0, 0, 0, np.pi / 2))
+    assert np.allclose(np.diag(ros), [20, 10, 30, 2, 1, 3])
