@@ -126,6 +126,14 @@ class ScanToMapParams:
         "(one ring arc of a sparse map: the plane's tilt across it is noise)")
 
 
+@dataclass
+class ImageProjectionParams:
+    """This project's options of image projection (LIO-SAM has none)."""
+
+    deskew: bool = _p(True, "move every point to the scan's stamp with the IMU (and IMU "
+                      "odometry); false only to measure what deskew buys")
+
+
 # --------------------------------------------------------------------------------------------
 # LIO-SAM's parameters (defaults: its ROS 1 params.yaml for the public park bag)
 # --------------------------------------------------------------------------------------------
@@ -223,6 +231,7 @@ class Params:
     # This project
     interval_policy: IntervalPolicyParams = field(default_factory=IntervalPolicyParams)
     scan_to_map: ScanToMapParams = field(default_factory=ScanToMapParams)
+    image_projection: ImageProjectionParams = field(default_factory=ImageProjectionParams)
 
     # ----------------------------------------------------------------------------------------
     def validate(self) -> "Params":

@@ -98,6 +98,10 @@
       degeneracy_check: first_iteration    # first_iteration (LIO-SAM) | every_iteration
       reject_linear_planes: false          # true: drop one-arc "planes" of a sparse map
 
+    # This project's image projection switch (LIO-SAM has none)
+    image_projection:
+      deskew: true                         # false only to measure what deskew buys
+
     # Interval policy (thesis chapter 3). The policy files in config/policies/ override this.
     interval_policy:
       type: static                         # static | threshold | adaptive | budget

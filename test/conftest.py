@@ -33,3 +33,12 @@ def repo_root() -> Path:
 def shared_data():
     """``shared_data("kitti_mini", "00")``: a real-data folder, or skip with the reason."""
     return shared_data_dir
+
+
+@pytest.fixture(scope="session")
+def tiny_bag(tmp_path_factory: pytest.TempPathFactory):
+    """The 6 s synthetic bag (park world: 2 s at rest, then a ~60 deg/s turn), made once per
+    session (a few seconds)."""
+    from adaptive_lio_sam.sim import make_bag
+
+    return make_bag(tmp_path_factory.mktemp("sim"), "tiny", seed=0)

@@ -34,7 +34,15 @@ __all__ = ["MapOptimizer", "CycleResult", "InitialGuess", "map_optimizer_from_pa
 class InitialGuess:
     """LIO-SAM's updateInitialGuess: the previous mapped pose moved by the IMU-odometry increment
     since the previous cycle, else by the IMU attitude increment; the first scan takes the IMU
-    attitude (yaw only with ``use_imu_heading``)."""
+    attitude (yaw only with ``use_imu_heading``).
+
+    One departure: when the IMU odometry is available now but was not at the previous cycle
+    (IMU preintegration just started, or restarted after a reset), LIO-SAM falls back to the
+    rotation increment and loses the translation of the whole interval, which at a 2 s interval
+    is metres, beyond registration's 1 m matching radius. The IMU odometry is integrated from
+    the corrections that ``incremental`` poses gave it, so the previous cycle's incremental pose
+    is the reference the increment is measured from instead.
+    """
 
     def __init__(self, use_imu_heading: bool) -> None:
         self.use_imu_heading = use_imu_heading
@@ -49,16 +57,23 @@ class InitialGuess:
             return pose
         return np.eye(4)
 
-    def predict(self, current: np.ndarray, meta: ScanMeta) -> tuple[np.ndarray, str]:
+    def predict(self, current: np.ndarray, meta: ScanMeta,
+                incremental: np.ndarray | None = None) -> tuple[np.ndarray, str]:
+        """``current``: the last mapped pose; ``incremental``: the incremental odometry published
+        for it (the IMU preintegration's last correction)."""
         attitude = pose_from_xyzrpy(0, 0, 0, *meta.imu_rpy) if meta.imu_available else None
         if meta.odom_available:
             odom = pose_from_xyzrpy(*meta.initial_guess)
-            if self._last_imu_odom is not None:
-                guess = current @ pose_inverse(self._last_imu_odom) @ odom
-                self._last_imu_odom = odom
-                self._last_imu_attitude = attitude
-                return guess, "imu_odometry"
+            reference, source = self._last_imu_odom, "imu_odometry"
+            if reference is None and incremental is not None:
+                reference, source = incremental, "imu_odometry_from_correction"
             self._last_imu_odom = odom
+            self._last_imu_attitude = attitude
+            if reference is not None:
+                return current @ pose_inverse(reference) @ odom, source
+        else:
+            # an increment must not span a restart of the IMU odometry
+            self._last_imu_odom = None
         if attitude is not None and self._last_imu_attitude is not None:
             guess = current @ pose_inverse(self._last_imu_attitude) @ attitude
             self._last_imu_attitude = attitude
@@ -136,7 +151,7 @@ class MapOptimizer:
         if self._pose is None:
             guess, source = self._guess.first_pose(meta), "imu_attitude" if meta.imu_available else "identity"
         else:
-            guess, source = self._guess.predict(self._pose, meta)
+            guess, source = self._guess.predict(self._pose, meta, self._incremental)
         front = guess if self._pose is None else self._pose
         timings["guess"] = (time.perf_counter() - t0) * 1e3
 

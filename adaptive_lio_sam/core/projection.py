@@ -540,8 +540,10 @@ class ImageProjectionPipeline:
     def __init__(self, projector: ImageProjector, extrinsics: ImuExtrinsics, *,
                  imu_wait: float = 0.3, wall_wait: float = 2.0, max_imu_gap: float = 0.05,
                  max_pending: int = 20, default_scan_period: float = 0.1,
-                 frame_id: str = "") -> None:
+                 frame_id: str = "", deskew: bool = True) -> None:
         self.projector = projector
+        # False only to measure what deskew buys: points stay where the sensor measured them
+        self.deskew = deskew
         self.extrinsics = extrinsics
         self.imu_wait = imu_wait
         self.wall_wait = wall_wait
@@ -675,6 +677,10 @@ class ImageProjectionPipeline:
         if waited_out and info.motion is None and not info.reason.startswith("IMU gap"):
             info.reason = ("no IMU up to the end of the sweep after waiting "
                            f"({info.reason})" if len(self.imu) else "no IMU data received")
+        if not self.deskew and info.motion is not None:
+            info.motion = None
+            info.mode = DESKEW_NONE
+            info.reason = "deskew disabled (image_projection.deskew: false)"
         points, stats = self.projector.project(scan, info.motion)
         self.imu.discard_before(scan.stamp + min(t0, 0.0) - 0.1)
         self.odom.discard_before(scan.stamp + min(t0, 0.0) - 0.1)
@@ -710,5 +716,6 @@ def _describe_losses(stats: ProjectionStats) -> str:
 def get_image_projection_pipeline(params, frame_id: str | None = None) -> ImageProjectionPipeline:  # noqa: ANN001
     """Pipeline configured by LIO-SAM's parameters (frame: ``lidarFrame`` unless given)."""
     return ImageProjectionPipeline(get_image_projector(params), get_imu_extrinsics(params),
-                                   frame_id=params.lidarFrame if frame_id is None else frame_id)
+                                   frame_id=params.lidarFrame if frame_id is None else frame_id,
+                                   deskew=params.image_projection.deskew)
 

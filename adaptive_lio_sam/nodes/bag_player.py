@@ -127,7 +127,7 @@ class PlaybackPlan:
     scan_topic: str | None            # paces lossless mode
     start_ns: int                     # log-time window [start_ns, stop_ns)
     stop_ns: int
-    wait_for: list[str]               # published names that need a subscriber first (and, in
+    wait_for: dict[str, int]          # published names that need a subscriber first (and, in
                                       # lossless mode, the status topic a publisher)
 
 
@@ -244,25 +244,34 @@ def make_plan(bag: BagReader, options: PlayerOptions) -> PlaybackPlan:
     stop_ns = info.end_ns + 1 if options.duration is None else \
         min(info.end_ns + 1, start_ns + round(options.duration * 1e9))
 
-    wait_for: list[str] = []
+    # published name -> subscribers it needs before playing; "TOPIC=N" asks for N of them (an
+    # IMU topic feeds both image projection and IMU preintegration)
+    wait_for: dict[str, int] = {}
     if options.wait_for_subscribers is None and options.lossless:
         # a new publisher's first messages reach only the readers already matched: losing
         # scan 0 (or its ack) would make an evaluation run depend on discovery timing
-        wait_for = [topics[scan_topic].output]
+        wait_for = {topics[scan_topic].output: 1}
     elif options.wait_for_subscribers is not None:
         by_output = {p.output: p.output for p in topics.values()}
-        for name in options.wait_for_subscribers or outputs:
+        for entry in options.wait_for_subscribers or outputs:
+            name, _, count_text = entry.partition("=")
+            try:
+                count = int(count_text) if count_text else 1
+            except ValueError:
+                raise PlayerError(f"--wait-for-subscribers {entry}: expected TOPIC or TOPIC=N") from None
+            if count < 1:
+                raise PlayerError(f"--wait-for-subscribers {entry}: N must be >= 1")
             if _absolute(name) == CLOCK_TOPIC:
                 if not options.clock:
                     raise PlayerError("--wait-for-subscribers names /clock, but --no-clock is set")
-                wait_for.append(CLOCK_TOPIC)
+                wait_for[CLOCK_TOPIC] = count
             elif _absolute(name) in by_output:
-                wait_for.append(_absolute(name))
+                wait_for[_absolute(name)] = count
             else:
                 resolved = bag.resolve_topic(name)
                 if resolved not in topics:
                     raise PlayerError(f"--wait-for-subscribers {name}: the topic is not played")
-                wait_for.append(topics[resolved].output)
+                wait_for[topics[resolved].output] = count
     return PlaybackPlan(info=info, topics=topics, skipped=skipped, scan_topic=scan_topic,
                         start_ns=start_ns, stop_ns=stop_ns, wait_for=wait_for)
 
@@ -452,7 +461,8 @@ class BagPlayer(Node):
         deadline = time.monotonic() + self.options.wait_timeout
         while True:
             # matched endpoints, not the graph: a matched reliable reader gets the first message
-            missing = [t for t in self.plan.wait_for if pubs[t].get_subscription_count() == 0]
+            missing = [t if n == 1 else f"{t} ({n} subscribers)" for t, n in self.plan.wait_for.items()
+                       if pubs[t].get_subscription_count() < n]
             if self._status_sub is not None and self._status_sub.get_publisher_count() == 0:
                 missing.append(f"a publisher on {self.options.status_topic} (the pipeline's acks)")
             if not missing:
@@ -616,8 +626,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also play these when the bag has them (no error when absent)")
     ap.add_argument("--remap", action="append", type=_remap_pair, default=[],
                     metavar="FROM:=TO", help="publish bag topic FROM on TO (repeatable)")
-    ap.add_argument("--wait-for-subscribers", nargs="*", default=None, metavar="TOPIC",
-                    help="first wait until these (default: all played) topics have a subscriber")
+    ap.add_argument("--wait-for-subscribers", nargs="*", default=None, metavar="TOPIC[=N]",
+                    help="first wait until these (default: all played) topics have a subscriber "
+                         "(N subscribers with TOPIC=N)")
     ap.add_argument("--wait-timeout", type=float, default=30.0,
                     help="s to wait for subscribers before giving up (exit 1)")
     ap.add_argument("--loop", action="store_true", help="replay the window until stopped")

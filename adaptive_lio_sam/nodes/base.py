@@ -27,6 +27,7 @@ from ..conversions import make_header  # noqa: E402
 
 __all__ = [
     "declare_params",
+    "write_node_summary",
     "run_node",
     "ScanStatusReporter",
     "QOS_SENSOR",
@@ -115,6 +116,22 @@ class ScanStatusReporter:
         msg.status = [DiagnosticStatus(level=level, name=self._node.get_name(), message=outcome,
                                        values=kv)]
         self._pub.publish(msg)
+
+
+def write_node_summary(node: Node, params: Params, summary: dict) -> None:
+    """``<savePCDDirectory>/<node>_summary.json`` with the node's counters, when saving is on
+    (slam_run points savePCDDirectory at the run folder and reads these files)."""
+    if not params.savePCD or not params.savePCDDirectory:
+        return
+    import json
+    from pathlib import Path
+
+    try:
+        out = Path(params.savePCDDirectory)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"{node.get_name()}_summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    except OSError as exc:
+        print(f"[{node.get_name()}] could not write its summary: {exc}", file=sys.stderr)
 
 
 def _make_executor():  # noqa: ANN202

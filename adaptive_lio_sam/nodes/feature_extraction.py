@@ -24,7 +24,7 @@ from ..conversions import (
 from ..core.cloud_info import LABEL_EDGE, LABEL_SURFACE
 from ..core.features import get_feature_extractor
 from ..core.stamp_pairing import ExactStampPairer
-from .base import QOS_INTERNAL, ScanStatusReporter, declare_params, run_node
+from .base import QOS_INTERNAL, ScanStatusReporter, declare_params, run_node, write_node_summary
 
 __all__ = ["FeatureExtractionNode", "main"]
 
@@ -94,6 +94,11 @@ class FeatureExtractionNode(Node):
             self.pub_surface.publish(xyz_to_pointcloud2(fc.xyz(LABEL_SURFACE), stamp_ns, fc.frame_id))
         self.counters["extracted"] += 1
         self.status.report(stamp_ns, OUTCOME_FEATURES, edges=result.n_edges, surface=result.n_surface)
+
+    def on_shutdown(self) -> None:
+        summary = {**self.counters, "unpaired": self.pairer.n_unpaired}
+        print(f"[feature_extraction] counters: {summary}", flush=True)
+        write_node_summary(self, self.params, summary)
 
 
 def main(args=None) -> int:  # noqa: ANN001 - rclpy convention

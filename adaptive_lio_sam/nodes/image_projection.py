@@ -31,7 +31,15 @@ from ..core.projection import (
     ScanOutcome,
     get_image_projection_pipeline,
 )
-from .base import QOS_IMU, QOS_INTERNAL, QOS_SENSOR, ScanStatusReporter, declare_params, run_node
+from .base import (
+    QOS_IMU,
+    QOS_INTERNAL,
+    QOS_SENSOR,
+    ScanStatusReporter,
+    declare_params,
+    run_node,
+    write_node_summary,
+)
 
 __all__ = ["ImageProjectionNode", "main"]
 
@@ -134,6 +142,7 @@ class ImageProjectionNode(Node):
         except Exception as exc:  # noqa: BLE001 - shutting down: report, do not raise
             print(f"[image_projection] could not flush the last scans: {exc!r}", flush=True)
         print(f"[image_projection] counters: {self.pipeline.counters}", flush=True)
+        write_node_summary(self, self.params, dict(self.pipeline.counters))
 
 
 def main(args=None) -> int:  # noqa: ANN001 - rclpy convention

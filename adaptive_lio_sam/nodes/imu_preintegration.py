@@ -32,7 +32,7 @@ from ..conversions import (
 )
 from ..core.imu_frame import get_imu_extrinsics, imu_arrays_to_lidar
 from ..core.imu_preintegration import ImuInputError, ImuOdometry, TransformFusion, get_imu_preintegrator
-from .base import QOS_IMU, QOS_INTERNAL, declare_params, run_node
+from .base import QOS_IMU, QOS_INTERNAL, declare_params, run_node, write_node_summary
 
 try:  # tf2_ros is not on PyPI; the odometry messages carry the same transform
     from geometry_msgs.msg import TransformStamped
@@ -183,6 +183,9 @@ class ImuPreintegrationNode(Node):
             f"> {self.core.max_imu_gap:g} s), mean CPU {self.cpu_per_imu_message * 1e6:.0f} us per "
             f"IMU message; corrections {s['corrections']}, initializations {s['initializations']}, "
             f"failure resets {s['failure_resets']}", flush=True)
+        write_node_summary(self, self.params, {
+            "imu_messages": self.imu_messages, "cpu_per_imu_message_s": self.cpu_per_imu_message,
+            **s})
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -53,6 +53,7 @@ class RunConfig:
     quiet: bool = False
     ready_timeout: float = 60.0
     ack_timeout: float = 20.0
+    has_gps: bool = True
     extra_env: dict = field(default_factory=dict)
 
 
@@ -182,11 +183,17 @@ def run_pipeline(cfg: RunConfig, params: Params) -> int:
             return _die(f"the pipeline did not come up within {cfg.ready_timeout:.0f} s" +
                         (detail or f"; topics without their endpoints: "
                                    f"{', '.join(monitor.missing_endpoints)}; see {out / 'logs'}"), 1)
+        # every played topic needs all its subscribers matched before the first message: the
+        # IMU feeds image projection and IMU preintegration
+        wait = [f"{params.pointCloudTopic}=1", f"{params.imuTopic}=2"]
+        if cfg.has_gps:
+            wait.append(f"{params.gpsTopic}=1")
         player_argv = [sys.executable, "-m", "adaptive_lio_sam.nodes.bag_player", str(cfg.bag),
                        "--rate", str(cfg.rate), "--summary", str(out / "player_summary.json"),
                        "--scan-topic", params.pointCloudTopic,
                        "--topics", params.pointCloudTopic, params.imuTopic, params.gpsTopic,
                        "--optional-topics", params.gpsTopic,
+                       "--wait-for-subscribers", *wait,
                        "--ack-timeout", str(cfg.ack_timeout)]
         if cfg.start:
             player_argv += ["--start", str(cfg.start)]
@@ -233,6 +240,28 @@ def run_pipeline(cfg: RunConfig, params: Params) -> int:
     return 0
 
 
+def check_bag_topics(bag: Path, params: Params) -> bool:
+    """The bag must have the cloud and IMU topics the parameters name (a clear error listing
+    what it has otherwise); returns whether it has the GPS topic."""
+    from ..bagio import BagError, read_info
+
+    try:
+        info = read_info(bag)
+    except BagError as exc:
+        raise ValueError(str(exc)) from None
+    names = {t.name.lstrip("/"): t for t in info.topics.values()}
+    have = ", ".join(f"{t.name} ({t.msgtype})" for t in info.topics.values()) or "none"
+    for param, want, msgtype in (("pointCloudTopic", params.pointCloudTopic, "sensor_msgs/msg/PointCloud2"),
+                                 ("imuTopic", params.imuTopic, "sensor_msgs/msg/Imu")):
+        topic = names.get(want.lstrip("/"))
+        if topic is None:
+            raise ValueError(f"the bag has no topic '{want}' ({param}); its topics: {have}. "
+                             f"Set it with -p {param}:=<topic> or a --params file")
+        if topic.msgtype != msgtype:
+            raise ValueError(f"'{want}' ({param}) is {topic.msgtype}, expected {msgtype}")
+    return params.gpsTopic.lstrip("/") in names
+
+
 def _default_out(bag: Path, params: Params) -> Path:
     stamp = time.strftime("%Y%m%d_%H%M%S")
     policy = params.interval_policy.type
@@ -271,13 +300,18 @@ def main(argv: list[str] | None = None) -> int:
         params = load_params(files, args.overrides)
     except ConfigError as exc:
         return _die(str(exc))
+    try:
+        has_gps = check_bag_topics(args.bag, params)
+    except ValueError as exc:
+        return _die(str(exc))
     out = args.out or _default_out(args.bag, params)
     if out.exists() and any(out.iterdir()):
         return _die(f"run folder {out} exists and is not empty; pass another --out")
     out.mkdir(parents=True, exist_ok=True)
     cfg = RunConfig(bag=args.bag, param_files=files, overrides=args.overrides, out_dir=out,
                     lossless=args.lossless, rate=args.rate, start=args.start,
-                    duration=args.duration, quiet=args.quiet, ready_timeout=args.ready_timeout)
+                    duration=args.duration, quiet=args.quiet, ready_timeout=args.ready_timeout,
+                    has_gps=has_gps)
     print(f"slam_run: {args.bag} -> {out} (policy {params.interval_policy.type}, "
           f"{'lossless' if args.lossless else f'real time x{args.rate:g}'})", flush=True)
     return run_pipeline(cfg, params)

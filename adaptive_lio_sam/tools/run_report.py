@@ -192,12 +192,23 @@ def build_metrics(run_dir: Path, *, params: Params, bag: Path, monitor, ground_t
     mapping_summary = {}
     if (run_dir / "mapping_summary.json").exists():
         mapping_summary = json.loads((run_dir / "mapping_summary.json").read_text())
+    node_summaries = {}
+    for path in sorted(run_dir.glob("*_summary.json")):
+        if path.name in ("mapping_summary.json", "player_summary.json"):
+            continue
+        try:
+            node_summaries[path.name[: -len("_summary.json")]] = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+    imu = node_summaries.get("imu_preintegration", {})
+    summary["imu_failure_resets"] = imu.get("failure_resets")
     return {
         "summary": summary,
         "per_node": res,
         "exit_codes": exit_codes,
         "player": player,
         "mapping": mapping_summary,
+        "nodes": node_summaries,
         "series": {
             "resources": {k: v for k, v in monitor.resources.items()},
             "cycles": [{k: c.get(k) for k in ("stamp", "wall_ms", "cpu_ms", "interval", "trPCov",

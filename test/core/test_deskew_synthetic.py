@@ -14,7 +14,6 @@ from adaptive_lio_sam.core.deskew import DESKEW_ROTATION, DESKEW_ROTATION_TRANSL
 from adaptive_lio_sam.core.geometry import transform_points  # noqa: E402
 from adaptive_lio_sam.core.projection import OUTCOME_DESKEWED, get_image_projection_pipeline  # noqa: E402
 from adaptive_lio_sam.core.sensors import ImuSample  # noqa: E402
-from adaptive_lio_sam.sim import make_bag  # noqa: E402
 
 # the "tiny" preset turns at ~60 deg/s from t = 4 s to 5.6 s
 FAST_TURN_DEG_S = 40.0
@@ -46,10 +45,10 @@ def _run(bag, messages, with_odometry: bool):  # noqa: ANN001, ANN202
 
 
 @pytest.fixture(scope="module")
-def fast_turn(tmp_path_factory):  # noqa: ANN001, ANN201
+def fast_turn(tiny_bag):  # noqa: ANN001, ANN201
     from rosbags.highlevel import AnyReader
 
-    bag = make_bag(tmp_path_factory.mktemp("deskew_sim"), "tiny", seed=0)
+    bag = tiny_bag
     params = bag.lio_sam_params()
     messages, raw = [], {}
     with AnyReader([bag.path]) as reader:

@@ -34,6 +34,7 @@ from adaptive_lio_sam.conversions import stamp_to_ns  # noqa: E402
 from adaptive_lio_sam.nodes.base import ScanStatusReporter  # noqa: E402
 from adaptive_lio_sam.nodes.bag_player import (  # noqa: E402
     BagPlayer,
+    PlayerError,
     PlayerOptions,
     main,
     make_plan,
@@ -406,7 +407,7 @@ def test_optional_topics_are_played_when_present_and_skipped_when_absent(tmp_pat
     assert set(plan.topics) == {"/points", "/imu", "/gps/fix"}
     assert plan.skipped == {"/odom": "not in the bag"} and plan.scan_topic == "/points"
     # lossless mode waits for the scan topic's subscriber by itself
-    assert plan.wait_for == ["/points"]
+    assert plan.wait_for == {"/points": 1}
     assert plan.topics["/imu"].qos.depth == 2000 and plan.topics["/points"].qos.depth == 10
 
 
@@ -468,3 +469,14 @@ def test_sigterm_stops_cleanly_and_keeps_the_summary(tmp_path):
     data = json.loads(summary.read_text())
     # 20 s of bag cannot have been played in the 2.5 s before the signal
     assert data["interrupted"] and sum(data["published"].values()) < total
+
+
+def test_wait_for_subscribers_takes_a_count(tmp_path):  # noqa: ANN001
+    path = tmp_path / "bag"
+    bags.write_test_bag(path, "mcap")
+    with BagReader(path) as bag:
+        plan = make_plan(bag, PlayerOptions(bag=path, wait_for_subscribers=["imu=2", "points"]))
+        assert plan.wait_for == {"/imu": 2, "/points": 1}
+        for bad in (["imu=0"], ["imu=two"]):
+            with pytest.raises(PlayerError, match="wait-for-subscribers"):
+                make_plan(bag, PlayerOptions(bag=path, wait_for_subscribers=bad))

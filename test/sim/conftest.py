@@ -1,14 +1,9 @@
-"""One tiny synthetic bag for the whole session (generating it takes a few seconds)."""
+"""The session's tiny synthetic bag (fixture ``tiny_bag`` of test/conftest.py), decoded."""
 from __future__ import annotations
 
 import pytest
 
-from adaptive_lio_sam.sim import BagInfo, make_bag
-
-
-@pytest.fixture(scope="session")
-def tiny_bag(tmp_path_factory: pytest.TempPathFactory) -> BagInfo:
-    return make_bag(tmp_path_factory.mktemp("sim"), "tiny", seed=0)
+from adaptive_lio_sam.sim import BagInfo
 
 
 @pytest.fixture(scope="session")

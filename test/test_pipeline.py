@@ -1,0 +1,176 @@
+"""The whole pipeline through real ROS nodes (one process each, as slam_run starts them) on short
+synthetic bags: the tiny route (2 s at rest, then a ~60 deg/s turn) for 14 s."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+N_SCANS = 139  # 14 s at 10 Hz (the last sweep would end after the bag)
+
+
+def slam_run(bag: Path, out: Path, *args: str, timeout: float = 240.0) -> tuple[int, dict, str]:
+    proc = subprocess.run([sys.executable, "-m", "adaptive_lio_sam.tools.run", str(bag), "--out",
+                           str(out), "--quiet", *args], capture_output=True, text=True,
+                          timeout=timeout, env=dict(os.environ))
+    metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
+    return proc.returncode, metrics, proc.stdout + proc.stderr
+
+
+@pytest.fixture(scope="module")
+def short_bag(tmp_path_factory):  # noqa: ANN001, ANN201
+    """14 s of the tiny route (2 s at rest, a 60 deg/s turn, about 17 m): long enough for GPS
+    factors (LIO-SAM adds them after 5 m), whose corrections make the covariance shrink, so that
+    the covariance-driven policies see both signs of its rate."""
+    from adaptive_lio_sam.sim import make_bag
+
+    return make_bag(tmp_path_factory.mktemp("short"), "tiny", name="short", duration=14.0)
+
+
+@pytest.fixture(scope="module")
+def runs(short_bag, tmp_path_factory):  # noqa: ANN001, ANN201
+    """static 0.1 s, static 2.0 s, threshold and adaptive, lossless."""
+    root = tmp_path_factory.mktemp("runs")
+    configs = {
+        "static_0.1": ["-p", "mappingProcessInterval:=0.1"],
+        "static_2.0": ["-p", "mappingProcessInterval:=2.0"],
+        "threshold": ["-p", "interval_policy.type:=threshold"],
+        "adaptive": ["-p", "interval_policy.type:=adaptive"],
+    }
+    out = {}
+    for name, args in configs.items():
+        code, metrics, log = slam_run(short_bag.path, root / name, "--lossless", *args)
+        assert code == 0, f"{name} failed:\n{log}"
+        out[name] = (root / name, metrics["summary"])
+    return out
+
+
+def test_every_scan_is_accounted_for(runs):  # noqa: ANN001
+    for name, (_, s) in runs.items():
+        assert s["scans_received"] == N_SCANS, name
+        assert s["scans_processed"] + s["scans_skipped"] + s["scans_dropped"] == N_SCANS, name
+        # lossless replay: the player waits for each scan, so nothing may be dropped
+        assert s["scans_dropped"] == 0, (name, s["drop_reasons"])
+        assert s["mapping_cycles"] == s["scans_processed"], name
+
+
+def test_interval_scales_the_mapping_cycles(runs):  # noqa: ANN001
+    n = {name: s["mapping_cycles"] for name, (_, s) in runs.items()}
+    # 0.1 s maps every scan; 2.0 s maps t = 0, 2, ..., 12 s: about 20x fewer cycles
+    assert n["static_0.1"] == N_SCANS
+    assert n["static_2.0"] == 7
+    assert 15 <= n["static_0.1"] / n["static_2.0"] <= 25
+    # the covariance-driven policies land in between
+    for name in ("threshold", "adaptive"):
+        assert n["static_2.0"] < n[name] < n["static_0.1"], (name, n)
+
+
+def test_static_01_tracks_the_ground_truth(runs):  # noqa: ANN001
+    run_dir, s = runs["static_0.1"]
+    # 1.5 cm range noise, a 60 deg/s turn, IMU with bias: a few cm over 17 m; 10 cm would mean
+    # a real fault (no deskew costs more, see test_deskew_improves_accuracy)
+    assert s["ate_rmse_m"] < 0.10, s["ate_rmse_m"]
+    assert s["gps_factors"] >= 1
+    traj = np.loadtxt(run_dir / "trajectory.tum")
+    assert traj.shape == (N_SCANS, 8)
+    assert np.all(np.diff(traj[:, 0]) > 0)
+    assert np.allclose(np.linalg.norm(traj[:, 4:], axis=1), 1.0, atol=1e-6)
+
+
+def test_run_folder_has_everything_a_user_keeps(runs):  # noqa: ANN001
+    from adaptive_lio_sam.config import load_params
+    from adaptive_lio_sam.tools.run_report import SUMMARY_KEYS
+
+    run_dir, s = runs["adaptive"]
+    for name in ("trajectory.tum", "keyframes.tum", "map_global.pcd", "map_corner.pcd",
+                 "map_surf.pcd", "params_effective.yaml", "metrics.json", "gps_enu.csv",
+                 "mapping_cycles.jsonl", "player_summary.json", "logs/map_optimization.log"):
+        assert (run_dir / name).exists(), name
+    assert set(SUMMARY_KEYS) <= set(s)
+    assert s["policy"] == "adaptive"
+    assert load_params([run_dir / "params_effective.yaml"]).interval_policy.type == "adaptive"
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["series"]["policy"], "the policy's diagnostics were recorded"
+    assert {"map_optimization", "image_projection"} <= set(metrics["per_node"])
+
+
+def test_deskew_improves_accuracy(tiny_bag, runs, tmp_path):  # noqa: ANN001
+    code, metrics, log = slam_run(tiny_bag.path, tmp_path / "nodeskew", "--lossless",
+                                  "-p", "mappingProcessInterval:=0.1",
+                                  "-p", "image_projection.deskew:=false")
+    assert code == 0, log
+    with_deskew = runs["static_0.1"][1]["ate_rmse_m"]
+    without = metrics["summary"]["ate_rmse_m"]
+    # the bag turns at 60 deg/s: points move up to 0.2 m within a sweep without deskew
+    assert without > 1.5 * with_deskew, (with_deskew, without)
+
+
+def test_a_bag_that_starts_moving(tiny_bag, tmp_path):  # noqa: ANN001
+    # skip the 2 s at rest: IMU preintegration starts from a zero-velocity guess while moving
+    code, metrics, log = slam_run(tiny_bag.path, tmp_path / "moving", "--lossless", "--start", "2.5",
+                                  "-p", "mappingProcessInterval:=0.1")
+    assert code == 0, log
+    s = metrics["summary"]
+    assert s["scans_processed"] >= 30
+    assert s["ate_rmse_m"] < 0.15, s["ate_rmse_m"]
+
+
+def _wait_for_mapping_odometry(n: int, timeout: float) -> int:
+    """Count lio_sam/mapping/odometry messages until ``n`` arrived (or the timeout)."""
+    import rclpy
+    from nav_msgs.msg import Odometry
+
+    from adaptive_lio_sam.nodes.base import QOS_INTERNAL
+    from adaptive_lio_sam.topics import MAPPING_ODOMETRY
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("ctrl_c_probe", context=context)
+        got = []
+        node.create_subscription(Odometry, MAPPING_ODOMETRY, got.append, QOS_INTERNAL)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + timeout
+        while len(got) < n and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        node.destroy_node()
+        return len(got)
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def test_ctrl_c_keeps_the_results(tiny_bag, tmp_path):  # noqa: ANN001
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen([sys.executable, "-m", "adaptive_lio_sam.tools.run", str(tiny_bag.path),
+                             "--out", str(out), "--quiet", "-p", "mappingProcessInterval:=0.1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # real-time replay: interrupt in the middle of the bag, once mapping has produced poses
+    mapped = _wait_for_mapping_odometry(15, timeout=90.0)
+    proc.send_signal(signal.SIGINT)
+    text, _ = proc.communicate(timeout=120)
+    assert mapped >= 15, text
+    assert proc.returncode == 130, text
+    traj = np.loadtxt(out / "trajectory.tum", ndmin=2)
+    assert traj.shape[0] >= 15, text
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["summary"]["interrupted"] is True
+    assert (out / "map_global.pcd").stat().st_size > 0
+
+
+def test_bad_input_is_one_clear_line(tmp_path):  # noqa: ANN001
+    for args, match in (([str(tmp_path / "missing_bag")], "does not exist"),
+                        ([str(tmp_path), "-p", "interval_policy.type:=fastest"], "unknown policy")):
+        proc = subprocess.run([sys.executable, "-m", "adaptive_lio_sam.tools.run", *args],
+                              capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2
+        assert match in proc.stderr and "Traceback" not in proc.stderr
