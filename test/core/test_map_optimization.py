@@ -141,3 +141,50 @@ def test_covariance_conversion_to_ros_order():
     # a 90 deg yaw swaps the body x/y variances in the parent frame
     ros = covariance_gtsam_to_ros(cov, pose_from_xyzrpy(0, 0, 0, 0, 0, np.pi / 2))
     assert np.allclose(np.diag(ros), [20, 10, 30, 2, 1, 3])
+
+
+def test_initial_guess_keeps_the_translation_when_imu_odometry_appears():
+    from adaptive_lio_sam.core.geometry import pose_to_xyzrpy
+    from adaptive_lio_sam.core.map_optimization import InitialGuess
+
+    def meta(odom_pose=None, yaw=0.0):
+        m = ScanMeta(imu_available=True, imu_yaw_init=yaw)
+        if odom_pose is not None:
+            m.odom_available = True
+            (m.initial_guess_x, m.initial_guess_y, m.initial_guess_z, m.initial_guess_roll,
+             m.initial_guess_pitch, m.initial_guess_yaw) = pose_to_xyzrpy(odom_pose)
+        return m
+
+    guess = InitialGuess(use_imu_heading=True)
+    mapped = pose_from_xyzrpy(1.0, 2.0, 0.0, 0, 0, 0.3)       # last mapped pose (map frame)
+    incremental = pose_from_xyzrpy(0.5, 0.0, 0.0, 0, 0, 0.1)  # what IMU preintegration got
+    # the IMU odometry says the lidar moved 3 m forward since that correction
+    odom_now = incremental @ pose_from_xyzrpy(3.0, 0, 0, 0, 0, 0)
+    pose, source = guess.predict(mapped, meta(odom_now), incremental)
+    assert source == "imu_odometry_from_correction"
+    assert np.allclose(pose, mapped @ pose_from_xyzrpy(3.0, 0, 0, 0, 0, 0))
+    # LIO-SAM's increments from then on
+    odom_next = odom_now @ pose_from_xyzrpy(1.0, 0, 0, 0, 0, 0)
+    pose2, source = guess.predict(pose, meta(odom_next), incremental)
+    assert source == "imu_odometry" and np.allclose(pose2, pose @ pose_from_xyzrpy(1.0, 0, 0, 0, 0, 0))
+    # without IMU odometry: rotation only (the IMU attitude increment), and the next odometry
+    # starts from the correction again rather than from a sample of an older integration
+    pose3, source = guess.predict(pose2, meta(None, yaw=0.2), incremental)
+    assert source == "imu_rotation" and np.allclose(pose3[:3, 3], pose2[:3, 3])
+    _, source = guess.predict(pose3, meta(odom_next), incremental)
+    assert source == "imu_odometry_from_correction"
+
+
+def test_too_few_features_keeps_the_prediction_and_says_so():
+    p = Params()
+    p.loopClosureEnableFlag = False
+    opt = map_optimizer_from_params(p)
+    rng = np.random.default_rng(3)
+    surf, edges = scene_points(true_pose(0.0)[:3, 3], rng)
+    inv = pose_inverse(true_pose(0.0))
+    opt.process(0.0, transform_points(inv, edges), transform_points(inv, surf), ScanMeta())
+    # a scan that sees almost nothing (a sensor covered by dust): 5 edge and 20 surface points
+    res = opt.process(0.1, transform_points(inv, edges[:5]), transform_points(inv, surf[:20]), ScanMeta())
+    assert res.registration_status == "too_few_features"
+    assert np.allclose(res.pose, np.eye(4))   # the prediction (previous pose, no IMU) is kept
+    assert opt.n_not_enough_features == 1
