@@ -544,6 +544,8 @@ class ImageProjectionPipeline:
         self.projector = projector
         # False only to measure what deskew buys: points stay where the sensor measured them
         self.deskew = deskew
+        # IMU odometry this recent (s of sensor time before a scan) counts as a running stream
+        self.odom_active_window = 0.5
         self.extrinsics = extrinsics
         self.imu_wait = imu_wait
         self.wall_wait = wall_wait
@@ -651,6 +653,14 @@ class ImageProjectionPipeline:
             head = self._pending[0]
             imu_last = self.imu.last_time
             covered = imu_last is not None and imu_last >= head.sweep_end
+            # While IMU preintegration is publishing, also wait for its odometry over the sweep:
+            # it comes one process later than the IMU, and a scan deskewed before it arrives
+            # loses its initial guess (lossless replay, which bursts the IMU, would then depend
+            # on which process was faster). A stream that stopped (not started yet, or reset)
+            # is not waited for.
+            odom_last = self.odom.last_time
+            if covered and odom_last is not None and odom_last >= head.scan.stamp - self.odom_active_window:
+                covered = odom_last >= head.sweep_end
             waited = (flush
                       or (self._latest_stamp is not None
                           and self._latest_stamp >= head.sweep_end + self.imu_wait)

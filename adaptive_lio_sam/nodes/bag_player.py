@@ -2,8 +2,8 @@
 
 Real time (the default, like ``ros2 bag play``) paces messages by their log time divided by
 ``--rate``. Lossless mode never runs ahead of the pipeline: after scan k it publishes the
-messages that follow in log-time order as fast as possible until scan k+1 is due, then waits
-until the pipeline reports scan k as done (a terminal status on ``lio_sam/scan_status`` with
+messages of the next ``--lossless-lead`` seconds (the IMU just past the sweep) as fast as
+possible, then waits until the pipeline reports scan k as done (a terminal status on ``lio_sam/scan_status`` with
 scan k's header stamp, see :class:`~adaptive_lio_sam.nodes.base.ScanStatusReporter`), or
 ``--ack-timeout`` passes. Messages go out as the recorded CDR bytes, never decoded.
 
@@ -87,6 +87,7 @@ class PlayerOptions:
     lossless: bool = False
     scan_topic: str | None = None          # None: the selection's only PointCloud2 topic
     ack_timeout: float = 20.0
+    lossless_lead: float = 0.05       # s of bag after a scan published before its ack
     status_topic: str = SCAN_STATUS_TOPIC
     clock: bool = True
     summary: Path | None = None
@@ -104,6 +105,8 @@ class PlayerOptions:
             raise PlayerError(f"--start must be >= 0 s, got {self.start}")
         if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
             raise PlayerError(f"--duration must be > 0 s, got {self.duration}")
+        if not (math.isfinite(self.lossless_lead) and self.lossless_lead >= 0):
+            raise PlayerError(f"--lossless-lead must be >= 0 s, got {self.lossless_lead}")
 
 
 @dataclass(frozen=True)
@@ -483,12 +486,19 @@ class BagPlayer(Node):
         self._loop_bag_ns = 0
         wall0 = time.monotonic()
         pending: int | None = None     # header stamp of the last scan not yet acknowledged
+        lead_until = 0                 # log time up to which messages may precede its ack
+        lead_ns = round(opts.lossless_lead * 1e9)
         for msg in self._bag.messages(plan.topics, start_ns=plan.start_ns, stop_ns=plan.stop_ns):
             if self._stopping():
                 break
             is_scan = msg.topic == plan.scan_topic
             if opts.lossless:
-                if is_scan and pending is not None:
+                # Wait for scan k's ack before scan k+1, and also before the IMU beyond a short
+                # lead after scan k: the deskew of scan k needs the IMU just past its sweep, but
+                # the IMU odometry that the next scans' deskew and initial guess use must come
+                # from IMU preintegration after it has scan k's correction, or results depend on
+                # which process was faster.
+                if pending is not None and (is_scan or msg.log_time_ns > lead_until):
                     self._await_ack(pending)
                     pending = None
                     if self._stopping():
@@ -504,6 +514,7 @@ class BagPlayer(Node):
                 self.scans_published += 1
                 if opts.lossless:
                     pending = header_stamp_ns(msg.data)
+                    lead_until = msg.log_time_ns + lead_ns
             self._progress.tick(self._status_line)
         else:
             if pending is not None:
@@ -638,6 +649,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="topic that paces lossless mode (default: the only PointCloud2 topic)")
     ap.add_argument("--ack-timeout", type=float, default=20.0,
                     help="s to wait for a scan's acknowledgement before going on")
+    ap.add_argument("--lossless-lead", type=float, default=0.05,
+                    help="s of bag time after a scan that is published before its "
+                         "acknowledgement (the IMU just past its sweep; default 0.05)")
     ap.add_argument("--status-topic", default=SCAN_STATUS_TOPIC,
                     help=f"where acknowledgements arrive (default {SCAN_STATUS_TOPIC})")
     ap.add_argument("--clock", action=argparse.BooleanOptionalAction, default=True,
@@ -657,6 +671,7 @@ def parse_args(argv: Sequence[str]) -> PlayerOptions:
         optional_topics=a.optional_topics, remap=dict(a.remap),
         wait_for_subscribers=a.wait_for_subscribers, wait_timeout=a.wait_timeout, loop=a.loop,
         lossless=a.lossless, scan_topic=a.scan_topic, ack_timeout=a.ack_timeout,
+        lossless_lead=a.lossless_lead,
         status_topic=a.status_topic, clock=a.clock, summary=a.summary, quiet=a.quiet,
         info=a.info)
     options.validate()
