@@ -1,0 +1,471 @@
+"""slam_evaluate: the thesis' evaluation (chapter 4) on any bag, in one command.
+
+    slam_evaluate BAG [--params YAML ...] [-p name:=value ...]
+                  [--policies static:0.1,static:2.0,threshold,adaptive,budget]
+                  [--sweep 0.1,0.3,0.5,1,1.5,2,2.2] [--out DIR] [--realtime] [--rate R]
+                  [--force] [--keep-maps]
+
+Runs the whole ROS pipeline (slam_run's :func:`run_pipeline`) once per configuration: every
+interval of the static sweep (thesis table 4.2) and every policy spec (table 4.3). A spec
+``static:I`` is ``interval_policy.type static`` with ``mappingProcessInterval I``; ``threshold``,
+``adaptive`` and ``budget`` layer ``config/policies/<name>.yaml`` on top of the user's
+``--params``. A synthetic bag's own ``sim_params.yaml`` (inside the bag folder) is layered
+after the user's files automatically. Replay is lossless by default (no scan dropped, results
+independent of machine load); ``--realtime`` is the thesis' setting.
+
+Each run goes to ``<out>/runs/<label>/``; a run whose metrics.json exists is reused, so an
+interrupted evaluation resumes when the same command is run again (``--force`` redoes every
+run). Then :func:`adaptive_lio_sam.tools.report.build_report` writes report.md, the tables,
+figures and summary.csv / summary.json in ``<out>/``.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import shutil
+import sys
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Sequence, TextIO
+
+from ..config import ConfigError, Params, default_config_dir, flatten_params, load_params, \
+    params_from_flat, parse_override, read_param_yaml
+from .report import CONTEXT_FILE, RUN_STATUS_FILE, ReportError, bag_end_stamp, build_report, \
+    diagnose, load_run, machine_info, run_label
+
+__all__ = ["main", "evaluate", "EvaluateError", "RunSpec", "parse_policies", "parse_sweep",
+           "plan_runs", "DEFAULT_POLICIES", "DEFAULT_SWEEP"]
+
+PROG = "slam_evaluate"
+DEFAULT_POLICIES = "static:0.1,static:2.0,threshold,adaptive,budget"
+DEFAULT_SWEEP = "0.1,0.3,0.5,1,1.5,2,2.2"
+SIM_PARAMS = "sim_params.yaml"
+# before any run finished: node start-up and shutdown of one run, s (measured ~15-20 s here)
+_RUN_OVERHEAD_S = 20.0
+# the parameters that only say where a run folder is: never a reason to redo a run
+_LOCATION_PARAMS = ("savePCD", "savePCDDirectory")
+
+
+class EvaluateError(ValueError):
+    """Bad evaluation input; the message names it and says what to do."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One configuration to run: its folder label, policy, and the parameter layers."""
+
+    label: str
+    policy: str
+    interval: float | None
+    param_files: tuple[Path, ...]
+    overrides: tuple[str, ...]
+
+    @property
+    def spec(self) -> str:
+        return f"static:{self.interval:g}" if self.interval is not None else self.policy
+
+
+def _policy_dir() -> Path:
+    return default_config_dir() / "policies"
+
+
+def _positive(text: str, what: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise EvaluateError(f"{what} {text!r} is not a number") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise EvaluateError(f"{what} {text!r} must be a positive number of seconds")
+    return value
+
+
+def parse_policies(text: str, policy_dir: Path | None = None) -> list[tuple[str, float | None]]:
+    """``"static:0.1,adaptive"`` -> ``[("static", 0.1), ("adaptive", None)]``; a name other
+    than ``static:I`` needs ``<policy_dir>/<name>.yaml``."""
+    policy_dir = policy_dir or _policy_dir()
+    known = sorted(p.stem for p in policy_dir.glob("*.yaml") if p.stem != "static")
+    out: list[tuple[str, float | None]] = []
+    for item in (s.strip() for s in text.split(",")):
+        if not item:
+            continue
+        name, sep, value = item.partition(":")
+        if name == "static":
+            if not sep or not value.strip():
+                raise EvaluateError(f"policy spec {item!r}: static needs its interval, e.g. static:0.1")
+            out.append(("static", _positive(value.strip(), f"policy spec {item!r}: interval")))
+        elif not sep and name in known:
+            out.append((name, None))
+        else:
+            raise EvaluateError(f"unknown policy spec {item!r}: use static:I (I in s) or one of "
+                                + ", ".join(known) + f" (the files of {policy_dir})")
+    if not out:
+        raise EvaluateError("--policies is empty: name at least one, e.g. static:0.1,adaptive")
+    return out
+
+
+def parse_sweep(text: str) -> list[float]:
+    """``"0.1,0.3,1"`` -> ``[0.1, 0.3, 1.0]`` (sorted, no duplicates); ``""`` or ``"none"``: no sweep."""
+    if text.strip().lower() in ("", "none"):
+        return []
+    values = {_positive(s.strip(), "sweep interval") for s in text.split(",") if s.strip()}
+    return sorted(values)
+
+
+def plan_runs(sweep: Sequence[float], policies: Sequence[tuple[str, float | None]],
+              param_files: Sequence[Path], overrides: Sequence[str],
+              policy_dir: Path | None = None) -> tuple[list[RunSpec], list[str], list[str]]:
+    """Every distinct configuration once (the sweep first, ascending), with the labels of
+    the sweep and of the compared policies: ``(runs, sweep_labels, policy_labels)``."""
+    policy_dir = policy_dir or _policy_dir()
+    runs: dict[str, RunSpec] = {}
+
+    def add(policy: str, interval: float | None) -> str:
+        label = run_label(policy, interval)
+        if label not in runs:
+            files = tuple(param_files) + (policy_dir / f"{policy}.yaml",)
+            extra = ("interval_policy.type:=static", f"mappingProcessInterval:={interval!r}") \
+                if policy == "static" else ()
+            runs[label] = RunSpec(label, policy, interval, files, tuple(overrides) + extra)
+        return label
+
+    sweep_labels = [add("static", i) for i in sweep]
+    policy_labels = list(dict.fromkeys(add(p, i) for p, i in policies))
+    return list(runs.values()), sweep_labels, policy_labels
+
+
+# --------------------------------------------------------------------------------------------
+# Output
+# --------------------------------------------------------------------------------------------
+def _duration(seconds: float) -> str:
+    seconds = max(0.0, seconds)
+    if seconds < 60:
+        return f"{seconds:.0f} s"
+    if seconds < 3600:
+        return f"{int(seconds // 60)} min {int(seconds % 60):02d} s"
+    return f"{int(seconds // 3600)} h {int(seconds % 3600 // 60):02d} min"
+
+
+def _bar(done: int, total: int, width: int = 20) -> str:
+    filled = round(width * done / total) if total else width
+    return "[" + "#" * filled + "-" * (width - filled) + "]"
+
+
+@contextlib.contextmanager
+def _output_to(path: Path) -> Iterator[None]:
+    """Send this process's stdout/stderr, and its children's, to ``path`` (slam_run and its
+    bag player print a screenful per run; the evaluation prints one line)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    with path.open("a") as log:
+        os.dup2(log.fileno(), 1)
+        os.dup2(log.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            os.close(saved[0])
+            os.close(saved[1])
+
+
+def _result_text(run_dir: Path, context: dict) -> tuple[str, float | None]:
+    """``"ATE 0.031 m, GPS 0.71 m, 1199 cycles"`` (or FAIL with the reason) and the run's wall s."""
+    try:
+        run = load_run(run_dir)
+    except ReportError as exc:
+        return f"unreadable: {exc}", None
+    status, reasons = diagnose(run, bag_end_s=bag_end_stamp(run, context))
+    s = run.summary
+    parts = []
+    if s.get("ate_rmse_m") is not None:
+        parts.append(f"ATE {s['ate_rmse_m']:.3f} m")
+    if (s.get("gps_error_m") or {}).get("rmse") is not None:
+        parts.append(f"GPS {s['gps_error_m']['rmse']:.2f} m")
+    if run.metrics:
+        parts.append(f"{s.get('mapping_cycles', 0)} cycles, {s.get('mapping_time_total_s', 0):.1f} s mapping")
+    text = ", ".join(parts)
+    if status != "ok":
+        more = f"; {len(reasons) - 1} more in the report" if len(reasons) > 1 else ""
+        text = f"{status.upper()}: {reasons[0]}{more}"
+    return text, s.get("wall_time_s", run.status.get("wall_s"))
+
+
+# --------------------------------------------------------------------------------------------
+# Reuse of finished runs
+# --------------------------------------------------------------------------------------------
+def _comparable(values: dict) -> dict:
+    return {k: v for k, v in values.items() if k not in _LOCATION_PARAMS}
+
+
+def _finished(run_dir: Path) -> bool:
+    metrics = run_dir / "metrics.json"
+    if not metrics.is_file():
+        return False
+    try:
+        summary = json.loads(metrics.read_text()).get("summary", {})
+    except (OSError, ValueError):
+        return False
+    return not summary.get("interrupted", False)
+
+
+def _reuse_conflict(run_dir: Path, params: Params, bag: Path, realtime: bool, rate: float) -> str | None:
+    """Why the finished run in ``run_dir`` does not match the requested one (None: it does)."""
+    try:
+        done = flatten_params(params_from_flat(read_param_yaml(run_dir / "params_effective.yaml"),
+                                               strict=False))
+    except (ConfigError, OSError) as exc:
+        return f"its params_effective.yaml cannot be read ({exc})"
+    want = flatten_params(params)
+    diff = [k for k in _comparable(want) if want[k] != done.get(k)]
+    if diff:
+        shown = ", ".join(f"{k}: {done.get(k)!r} -> {want[k]!r}" for k in diff[:4])
+        return f"it was made with other parameters ({shown}{', ...' if len(diff) > 4 else ''})"
+    try:
+        status = json.loads((run_dir / RUN_STATUS_FILE).read_text())
+    except (OSError, ValueError):
+        status = {}
+    if status:
+        if status.get("bag") and Path(status["bag"]) != bag.resolve():
+            return f"it was made from another bag ({status['bag']})"
+        if status.get("mode") != ("realtime" if realtime else "lossless"):
+            return f"it was made in {status.get('mode')} mode"
+        if realtime and status.get("rate") != rate:
+            return f"it was made at rate {status.get('rate')}"
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# The evaluation
+# --------------------------------------------------------------------------------------------
+def _bag_context(bag: Path) -> dict:
+    from ..bagio import BagError, read_info
+
+    try:
+        info = read_info(bag)
+    except BagError as exc:
+        raise EvaluateError(str(exc)) from None
+    dur = info.duration_s
+    return {"path": str(bag), "storage": info.storage, "duration_s": dur,
+            "start_s": info.start_ns * 1e-9, "end_s": info.end_ns * 1e-9,
+            "message_count": info.message_count,
+            "topics": [{"name": t.name, "type": t.msgtype, "count": t.count,
+                        "rate_hz": t.count / dur if dur > 0 else None}
+                       for t in sorted(info.topics.values(), key=lambda t: t.name)]}
+
+
+def evaluate(bag: Path, out: Path, *, param_files: Sequence[Path] = (),
+             overrides: Sequence[str] = (), policies: str = DEFAULT_POLICIES,
+             sweep: str = DEFAULT_SWEEP, realtime: bool = False, rate: float = 1.0,
+             force: bool = False, keep_maps: bool = False, command: Sequence[str] = (),
+             stream: TextIO | None = None) -> int:
+    """Run every configuration (reusing finished runs) and write the report; returns the exit
+    code (0; 1 when a run could not run at all; 130 when interrupted). Bad input raises
+    :class:`EvaluateError` before anything runs."""
+    from .run import RunConfig, check_bag_topics, find_ground_truth, run_pipeline
+
+    stream = stream or sys.stdout
+
+    def say(text: str, end: str = "\n") -> None:
+        stream.write(text + end)
+        stream.flush()
+
+    bag = Path(bag)
+    if not bag.exists():
+        raise EvaluateError(f"bag {bag} does not exist: give a rosbag2 folder or a ROS 1 .bag file")
+    if not (rate > 0 and math.isfinite(rate)):
+        raise EvaluateError(f"--rate must be a positive number, got {rate}")
+    for text in overrides:
+        try:
+            name, _ = parse_override(text)
+        except ConfigError as exc:
+            raise EvaluateError(str(exc)) from None
+        if name == "interval_policy.type":
+            raise EvaluateError("-p interval_policy.type: the policy of each run comes from "
+                                "--policies / --sweep; remove this override")
+    specs = parse_policies(policies)
+    intervals = parse_sweep(sweep)
+    files = [Path(p) for p in param_files] or [default_config_dir() / "params.yaml"]
+    layered = []
+    if bag.is_dir() and (bag / SIM_PARAMS).is_file():
+        layered.append(bag / SIM_PARAMS)
+    runs, sweep_labels, policy_labels = plan_runs(intervals, specs, files + layered, overrides)
+    params: dict[str, Params] = {}
+    for r in runs:
+        try:
+            params[r.label] = load_params(r.param_files, r.overrides)
+        except ConfigError as exc:
+            raise EvaluateError(f"{r.label}: {exc}") from None
+    context_bag = _bag_context(bag)
+    has_gps = True
+    for p in {(p.pointCloudTopic, p.imuTopic, p.gpsTopic): p for p in params.values()}.values():
+        try:
+            has_gps = check_bag_topics(bag, p) and has_gps
+        except ValueError as exc:
+            raise EvaluateError(str(exc)) from None
+
+    runs_dir = out / "runs"
+    pending, reused = [], []
+    for r in runs:
+        run_dir = runs_dir / r.label
+        if not force and _finished(run_dir):
+            why = _reuse_conflict(run_dir, params[r.label], bag, realtime, rate)
+            if why:
+                raise EvaluateError(f"{run_dir} exists but {why}: rerun with --force to redo "
+                                    "every run, or choose another --out")
+            reused.append(r)
+        else:
+            pending.append(r)
+
+    statics = [r for r in runs if r.label in policy_labels and r.interval is not None] or \
+        [r for r in runs if r.interval is not None]
+    baseline = min(statics, key=lambda r: r.interval).label if statics else None
+    gt = find_ground_truth(bag)
+    mode = "realtime" if realtime else "lossless"
+    context = {
+        "tool": PROG, "command": list(command) or [PROG, str(bag)],
+        "created": time.strftime("%Y-%m-%d %H:%M:%S"), "bag": context_bag,
+        "ground_truth": str(gt.resolve()) if gt else None, "mode": mode,
+        "rate": rate if realtime else None,
+        "runs": [{"label": r.label, "spec": r.spec, "policy": r.policy, "interval": r.interval,
+                  "param_files": [str(p) for p in r.param_files], "overrides": list(r.overrides)}
+                 for r in runs],
+        "sweep": sweep_labels, "policies": policy_labels, "baseline": baseline,
+        "layered_params": [str(p) for p in layered], "machine": machine_info(),
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / CONTEXT_FILE).write_text(json.dumps(context, indent=2))
+
+    bag_s = context_bag["duration_s"] or 1.0
+    say(f"{PROG}: {bag} ({bag_s:.0f} s) -> {out}: {len(runs)} runs, {len(reused)} already done; "
+        f"{'real time x' + format(rate, 'g') if realtime else 'lossless replay'}")
+    for p in layered:
+        say(f"{PROG}: layering {p} (the bag's own parameters) after "
+            + ", ".join(str(f) for f in files))
+    say(f"{PROG}: " + (f"ground truth {gt}" if gt else "no ground truth beside the bag: errors are vs GPS")
+        + ("" if has_gps else "; the bag has no GPS topic: no error vs GPS"))
+
+    # ratio of wall time to bag time, from finished runs (a first guess before any)
+    walls = [w for w in (_result_text(runs_dir / r.label, context)[1] for r in reused) if w]
+    prior = (1.0 / rate if realtime else 1.0) + _RUN_OVERHEAD_S / bag_s
+    code = 0
+    done = 0
+    interrupted = False
+    tty = bool(getattr(stream, "isatty", lambda: False)())
+    try:
+        for r in runs:
+            run_dir = runs_dir / r.label
+            if r in reused:
+                done += 1
+                text, _ = _result_text(run_dir, context)
+                say(f"{_bar(done, len(runs))} {done:>2}/{len(runs)} {r.label:<14} reused: {text}")
+                continue
+            remaining = len(pending) - pending.index(r)
+            ratio = sum(walls) / (len(walls) * bag_s) if walls else prior
+            if tty:
+                say(f"{_bar(done, len(runs))} {done + 1:>2}/{len(runs)} {r.label:<14} running... "
+                    f"ETA {_duration(ratio * bag_s * remaining)}", end="\r")
+            if run_dir.exists():
+                shutil.rmtree(run_dir)
+            (run_dir / "logs").mkdir(parents=True)
+            cfg = RunConfig(bag=bag, param_files=list(r.param_files), overrides=list(r.overrides),
+                            out_dir=run_dir, lossless=not realtime, rate=rate, quiet=True,
+                            has_gps=has_gps)
+            t0 = time.monotonic()
+            with _output_to(run_dir / "logs" / "slam_run.log"):
+                try:
+                    rc = run_pipeline(cfg, params[r.label])
+                except Exception:  # noqa: BLE001 - one broken run must not end the evaluation
+                    traceback.print_exc()
+                    rc = 1
+            wall = time.monotonic() - t0
+            status = {"label": r.label, "spec": r.spec, "policy": r.policy, "interval": r.interval,
+                      "param_files": [str(p.resolve()) for p in r.param_files],
+                      "overrides": list(r.overrides), "bag": str(bag.resolve()), "mode": mode,
+                      "rate": rate if realtime else None, "exit_code": rc, "wall_s": wall,
+                      "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
+            if not (run_dir / "metrics.json").exists():
+                log = (run_dir / "logs" / "slam_run.log").read_text(errors="replace")
+                status["error"] = "\n".join(log.strip().splitlines()[-5:])
+            (run_dir / RUN_STATUS_FILE).write_text(json.dumps(status, indent=2))
+            if not keep_maps:
+                for pcd in run_dir.glob("*.pcd"):
+                    pcd.unlink()
+            if rc == 130:
+                raise KeyboardInterrupt
+            done += 1
+            walls.append(wall)
+            text, _ = _result_text(run_dir, context)
+            if not (run_dir / "metrics.json").exists():
+                code = 1
+            left = len(pending) - pending.index(r) - 1
+            eta = f"   ETA {_duration(sum(walls) / (len(walls) * bag_s) * bag_s * left)}" if left else ""
+            say(("\r\033[K" if tty else "") + f"{_bar(done, len(runs))} {done:>2}/{len(runs)} "
+                f"{r.label:<14} {_duration(wall)}: {text}{eta}")
+    except KeyboardInterrupt:
+        interrupted = True
+        say(f"\n{PROG}: interrupted after {done} of {len(runs)} runs; run the same command "
+            "again to resume (finished runs are reused)")
+    try:
+        report = build_report(out)
+    except ReportError as exc:
+        say(f"{PROG}: no report: {exc}")
+        return 130 if interrupted else 1
+    except KeyboardInterrupt:
+        return 130
+    say(f"{PROG}: report {report}" + (" (partial)" if interrupted else ""))
+    return 130 if interrupted else code
+
+
+def build_arg_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog=PROG, description="Reproduce the thesis' evaluation (tables 4.2 / 4.3, figures "
+        "4.2-4.11) on a bag: one full pipeline run per configuration, then a report.")
+    ap.add_argument("bag", type=Path, help="rosbag2 folder (mcap or sqlite3) or ROS 1 .bag file")
+    ap.add_argument("--params", action="append", type=Path, default=[],
+                    help="parameter YAML (repeatable, later files win; default config/params.yaml)")
+    ap.add_argument("-p", dest="overrides", action="append", default=[], metavar="NAME:=VALUE",
+                    help="parameter override for every run (repeatable)")
+    ap.add_argument("--policies", default=DEFAULT_POLICIES,
+                    help=f"configurations compared in table 4.3 (default {DEFAULT_POLICIES})")
+    ap.add_argument("--sweep", default=DEFAULT_SWEEP,
+                    help=f"static intervals of table 4.2, s (default {DEFAULT_SWEEP}; '' for none)")
+    ap.add_argument("--out", type=Path, help="evaluation folder (default runs/evaluate_<bag>_<mode>)")
+    ap.add_argument("--realtime", action="store_true",
+                    help="replay in real time (the thesis' setting; results depend on the machine)")
+    ap.add_argument("--rate", type=float, default=None, help="real-time replay rate (with --realtime)")
+    ap.add_argument("--force", action="store_true", help="redo runs that are already finished")
+    ap.add_argument("--keep-maps", action="store_true",
+                    help="keep each run's PCD maps (deleted by default: the report does not use them)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_arg_parser().parse_args(argv)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if args.rate is not None and not args.realtime:
+        print(f"{PROG}: error: --rate sets the real-time replay speed: add --realtime (lossless "
+              "replay runs as fast as the pipeline allows)", file=sys.stderr)
+        return 2
+    name = args.bag.stem if args.bag.is_file() else args.bag.name
+    out = args.out or Path("runs") / f"evaluate_{name}_{'realtime' if args.realtime else 'lossless'}"
+    try:
+        return evaluate(args.bag, out, param_files=args.params, overrides=args.overrides,
+                        policies=args.policies, sweep=args.sweep, realtime=args.realtime,
+                        rate=args.rate if args.rate is not None else 1.0, force=args.force,
+                        keep_maps=args.keep_maps,
+                        command=[PROG, *(sys.argv[1:] if argv is None else argv)])
+    except EvaluateError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,262 @@
+"""The report builder on hand-made run folders whose numbers are known exactly: the rows of the
+thesis' tables, percentages of the static 0.1 s row, failure detection with its reasons, the
+Pareto front, figures and the summary files."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from adaptive_lio_sam.config import params_from_flat, write_params_yaml
+from adaptive_lio_sam.core.evaluation import Trajectory, write_tum
+from adaptive_lio_sam.tools.report import (
+    FailureBounds,
+    ReportError,
+    build_report,
+    comparison_table,
+    diagnose,
+    load_run,
+    pareto_front,
+    percent_of,
+    summary_row,
+    sweep_table,
+)
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+T0 = 1_700_000_000.0
+
+
+def fake_run(root: Path, label: str, *, policy: str = "static", interval: float = 0.1,
+             bag_s: float = 60.0, cycles: int | None = None, cycle_ms: float = 50.0,
+             cpu_ms: float = 40.0, ate: float | None = 0.05, gps: float | None = 0.5,
+             path_m: float = 100.0, rss_mb: float = 300.0, realtime: bool = False,
+             cpu_max: float = 55.0, exit_codes: dict | None = None, resets: int = 0,
+             lost: int = 0, stop_after_s: float | None = None, write_metrics: bool = True) -> Path:
+    """A run folder as slam_run writes it, with chosen numbers. Cycles run every ``interval``
+    over ``bag_s`` (or only until ``stop_after_s``); the first ``lost`` cycles had too few
+    correspondences; the path is a circle of circumference ``path_m``."""
+    run = root / "runs" / label
+    (run / "logs").mkdir(parents=True)
+    flat = {"interval_policy.type": policy}
+    if policy == "static":
+        flat["mappingProcessInterval"] = interval
+    write_params_yaml(params_from_flat(flat), run / "params_effective.yaml")
+    span = bag_s if stop_after_s is None else stop_after_s
+    n = cycles if cycles is not None else int(round(span / interval))
+    stamps = T0 + np.arange(n) * (span / n)
+    angle = 2 * np.pi * (stamps - T0) / bag_s
+    radius = path_m / (2 * np.pi)
+    xyz = np.column_stack([radius * np.cos(angle), radius * np.sin(angle), 0 * angle])
+    rows = []
+    for i, (t, p) in enumerate(zip(stamps, xyz)):
+        keyframe = i % 5 == 0
+        rows.append({"stamp": float(t), "wall_ms": cycle_ms, "cpu_ms": cpu_ms,
+                     "interval": interval if policy == "static" else 0.1 + 1.9 * (i % 2),
+                     "registration": "too_few_correspondences" if i < lost else "converged",
+                     "degenerate": 0, "keyframe": i // 5 if keyframe else -1,
+                     "x": float(p[0]), "y": float(p[1]), "z": 0.0,
+                     "trPCov": 1.0 + 0.01 * i if keyframe else None,
+                     "trOCov": 0.01 + 1e-4 * np.sin(i / 10) if keyframe else None})
+    (run / "mapping_cycles.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    write_tum(Trajectory.from_positions(stamps, xyz), run / "trajectory.tum")
+    if not write_metrics:
+        return run
+    nodes = ("image_projection", "feature_extraction", "imu_preintegration", "map_optimization",
+             "interval_policy", "bag_player")
+    summary = {
+        "policy": policy, "scans_received": int(bag_s * 10), "scans_processed": n,
+        "scans_skipped": int(bag_s * 10) - n, "scans_dropped": 0, "drop_reasons": {},
+        "mapping_cycles": n, "mapping_time_total_s": n * cycle_ms / 1e3,
+        "mapping_cpu_total_s": n * cpu_ms / 1e3, "mapping_cycle_ms_median": cycle_ms,
+        "mapping_cycle_ms_p95": cycle_ms, "cpu_max_percent": cpu_max, "rss_max_mb": rss_mb,
+        "rss_total_max_mb": 3 * rss_mb, "keyframes": len(rows[::5]), "degenerate_cycles": 0,
+        "loop_factors": 0, "gps_factors": 0, "lossless": not realtime, "interrupted": False,
+        "wall_time_s": bag_s, "bag_duration_s": bag_s, "ate_rmse_m": ate,
+        "path_length_m": path_m if ate is not None else None,
+        "gps_error_m": {"rmse": gps} if gps is not None else None,
+        "imu_failure_resets": resets,
+    }
+    policy_rows = [{"stamp": r["stamp"], "policy": policy, "interval": r["interval"],
+                    "x": float(i % 7 - 3)} for i, r in enumerate(rows[::5])]
+    metrics = {
+        "summary": summary,
+        "per_node": {k: {"cpu_seconds": 10.0 + i, "cpu_max_percent": cpu_max, "rss_max_mb": rss_mb}
+                     for i, k in enumerate(nodes)},
+        "exit_codes": exit_codes or {k: 0 for k in nodes},
+        "player": {"window_s": [0.0, bag_s]},
+        "series": {
+            "resources": {"map_optimization": [[float(t), cpu_max, rss_mb] for t in range(int(bag_s))]},
+            "cycles": [{k: r[k] for k in ("stamp", "wall_ms", "cpu_ms", "interval", "trPCov",
+                                          "trOCov", "keyframe", "degenerate")} for r in rows],
+            "policy": policy_rows,
+            "ate": [[float(t), ate] for t in stamps[::10]] if ate is not None else None,
+            "gps_error": [[float(t), gps] for t in stamps[::10]] if gps is not None else None,
+        },
+    }
+    (run / "metrics.json").write_text(json.dumps(metrics))
+    return run
+
+
+def row_of(root: Path, label: str, **kw) -> dict:  # noqa: ANN003
+    return summary_row(load_run(root / "runs" / label), **kw)
+
+
+# ------------------------------------------------------------------------------ numbers
+def test_percentages_are_of_the_static_01_row(tmp_path: Path) -> None:
+    # the thesis' table 4.3 numbers as inputs; percentages hand-computed from them
+    # (a 1 km path: the 5.21 m GPS error stays under the failure bound of 20 m)
+    fake_run(tmp_path, "static_0.1s", interval=0.1, cycles=2990, cycle_ms=177.2e3 / 2990,
+             rss_mb=340.3, gps=1.63, ate=None, path_m=1000.0)
+    fake_run(tmp_path, "threshold", policy="threshold", cycles=1171, cycle_ms=67.6e3 / 1171,
+             rss_mb=321.5, gps=5.21, ate=None, path_m=1000.0)
+    base = row_of(tmp_path, "static_0.1s")
+    thr = row_of(tmp_path, "threshold")
+    table = comparison_table([base, thr], base)
+    assert "| 1171 (39.2%) |" in table            # 100 * 1171 / 2990 = 39.16
+    assert "67.6 (38.1%)" in table                # 100 * 67.6 / 177.2 = 38.15
+    assert "321.5 (94.5%)" in table               # 100 * 321.5 / 340.3 = 94.48
+    assert "5.210 (+3.580 m)" in table            # errors: the difference to the baseline
+    assert "2990 (100.0%)" in table
+    # mean processing time per cycle = consumed time / cycles
+    assert thr["cycle_ms_mean"] == pytest.approx(67.6e3 / 1171)
+
+
+def test_percent_of_handles_missing_and_zero() -> None:
+    assert percent_of(273, 2990) == "9.1%"
+    assert percent_of(None, 2990) == ""
+    assert percent_of(5, 0) == ""
+
+
+def test_cpu_percent_only_for_real_time_runs(tmp_path: Path) -> None:
+    """Lossless replay runs flat out: its CPU % must not appear; a real-time run's does."""
+    fake_run(tmp_path, "static_0.1s", cpu_max=99.0)
+    fake_run(tmp_path, "static_0.5s", interval=0.5, cpu_max=87.5, realtime=True)
+    rows = [row_of(tmp_path, "static_0.1s"), row_of(tmp_path, "static_0.5s")]
+    assert rows[0]["cpu_max_percent_realtime"] is None
+    table = sweep_table(rows)
+    cpu_row = next(line for line in table.splitlines() if line.startswith("| Max CPU %"))
+    assert cpu_row == "| Max CPU % (real-time runs only) | – | 87.5 |"
+    # CPU seconds are reported in every mode
+    assert rows[0]["cpu_s_map_optimization"] == 13.0
+
+
+def test_sweep_table_sorted_by_interval_with_a_failed_column(tmp_path: Path) -> None:
+    fake_run(tmp_path, "static_2.2s", interval=2.2, ate=30.0, path_m=100.0)
+    fake_run(tmp_path, "static_0.1s", interval=0.1)
+    fake_run(tmp_path, "static_0.5s", interval=0.5)
+    rows = [row_of(tmp_path, k) for k in ("static_2.2s", "static_0.1s", "static_0.5s")]
+    table = sweep_table(rows)
+    lines = table.splitlines()
+    assert lines[0] == "| Interval | 0.1 s | 0.5 s | 2.2 s |"
+    assert [ln.split(" | ")[0] for ln in lines[2:]][:3] == [
+        "| P.T./cycle mean (ms)", "| P.T./cycle median (ms)", "| Num of cycles"]
+    assert "| Num of cycles | 600 | 120 | 27 |" in table     # 60 s / interval
+    err = next(ln for ln in lines if ln.startswith("| Error vs ground truth"))
+    assert err.endswith("| 0.050 | 0.050 | fail (30.000) |")
+    assert "| Status | ok | ok | fail [1] |" in table
+    # bound: max(1 m, 2 % of 100 m) = 2 m
+    assert "[1] static_2.2s: ATE RMSE 30.00 m > 2.00 m" in table
+
+
+# ------------------------------------------------------------------------------ failures
+@pytest.mark.parametrize("kwargs, reason", [
+    (dict(exit_codes={"map_optimization": 1, "image_projection": 0}), "map_optimization crashed (exit code 1"),
+    (dict(exit_codes={"bag_player": 1}), "the bag player exited with code 1"),
+    (dict(resets=5), "reset storm: 5 IMU-preintegration failure resets"),
+    # 200 of 600 cycles = 33 % > 20 %
+    (dict(lost=200), "lost track: 200 of 600 cycles (33 %)"),
+    # poses for 20 s of a 60 s bag (the last at 19.9 s): 40.1 s without a pose > 10 s
+    (dict(stop_after_s=20.0), "stopped producing poses: none for 40.1 s"),
+    # GPS bound: max(5 m, 2 % of 100 m) = 5 m
+    (dict(gps=12.0), "GPS error RMSE 12.00 m > 5.00 m"),
+    (dict(ate=2.5), "ATE RMSE 2.50 m > 2.00 m"),
+    (dict(write_metrics=False), "the pipeline wrote no metrics"),
+])
+def test_a_diverged_run_fails_with_its_reason(tmp_path: Path, kwargs: dict, reason: str) -> None:
+    run = load_run(fake_run(tmp_path, "static_0.1s", **kwargs))
+    status, reasons = diagnose(run)
+    assert status == "fail"
+    assert any(reason in r for r in reasons), reasons
+
+
+@pytest.mark.parametrize("kwargs", [
+    dict(),
+    dict(ate=1.9),            # under max(1 m, 2 % of 100 m)
+    dict(ate=0.9, path_m=10.0),   # under the 1 m floor although 9 % of a 10 m path
+    dict(resets=2),           # one or two resets are tolerated
+    dict(lost=100),           # 100 of 600 = 17 %
+    dict(stop_after_s=55.0),  # the last 5 s without a pose: under 10 s
+    dict(exit_codes={"map_optimization": -2, "interval_policy": 130}),   # stopped by SIGINT
+])
+def test_a_healthy_run_is_ok(tmp_path: Path, kwargs: dict) -> None:
+    status, reasons = diagnose(load_run(fake_run(tmp_path, "static_0.1s", **kwargs)))
+    assert (status, reasons) == ("ok", [])
+
+
+def test_bounds_are_configurable(tmp_path: Path) -> None:
+    run = load_run(fake_run(tmp_path, "static_0.1s", ate=0.5))
+    assert diagnose(run)[0] == "ok"
+    assert diagnose(run, FailureBounds(ate_floor_m=0.2, ate_path_fraction=0.0))[0] == "fail"
+
+
+def test_interrupted_run_is_incomplete(tmp_path: Path) -> None:
+    run_dir = fake_run(tmp_path, "adaptive", policy="adaptive")
+    m = json.loads((run_dir / "metrics.json").read_text())
+    m["summary"]["interrupted"] = True
+    (run_dir / "metrics.json").write_text(json.dumps(m))
+    assert diagnose(load_run(run_dir))[0] == "incomplete"
+
+
+def test_pareto_front() -> None:
+    # (cost, error): (3, 3.5) is beaten by (2, 3); a missing value is never on the front
+    costs = [1.0, 2.0, 3.0, 4.0, None, 2.0]
+    errors = [5.0, 3.0, 3.5, 1.0, 0.1, 3.0]
+    assert pareto_front(costs, errors) == [True, True, False, True, False, True]
+
+
+# ------------------------------------------------------------------------------ the report
+def test_build_report_writes_tables_figures_and_summaries(tmp_path: Path) -> None:
+    fake_run(tmp_path, "static_0.1s", interval=0.1, cycle_ms=60.0, ate=0.05)
+    fake_run(tmp_path, "static_2s", interval=2.0, cycle_ms=80.0, ate=0.30)
+    fake_run(tmp_path, "static_2.2s", interval=2.2, ate=40.0)
+    fake_run(tmp_path, "adaptive", policy="adaptive", cycles=200, ate=0.08)
+    fake_run(tmp_path, "threshold", policy="threshold", cycles=150, ate=0.12,
+             exit_codes={"map_optimization": -11})
+    report = build_report(tmp_path)
+    text = report.read_text()
+    assert "## Static interval sweep (thesis table 4.2)" in text
+    assert "| Interval | 0.1 s | 2 s | 2.2 s |" in text
+    assert "## Policies compared (thesis table 4.3)" in text
+    assert "| Interval | 0.1 s (static) | 2 s (static) | threshold | adaptive |" in text
+    # 200 of 600 cycles of the 0.1 s baseline
+    assert "200 (33.3%)" in text
+    assert "static_2.2s: ATE RMSE 40.00 m" in text
+    assert "threshold: map_optimization crashed (exit code -11" in text
+    # the Pareto front among the healthy runs: 2 s (cheapest), adaptive, 0.1 s (most accurate)
+    verdict = text.split("## Which policy to deploy")[1].split("##")[0]
+    assert [ln.split("**")[1] for ln in verdict.splitlines() if ln.startswith("- **")] == [
+        "2 s (static)", "adaptive", "0.1 s (static)"]
+    figures = sorted(p.name for p in (tmp_path / "figures").glob("*.png"))
+    assert figures == sorted([
+        "fig4_2_trPCov.png", "fig4_3_trOCov.png", "fig4_4_trOCov_rate_map.png",
+        "fig4_5_4_7_interval.png", "fig4_6_sigmoid.png", "fig4_8_cpu.png", "fig4_9_memory.png",
+        "fig4_10_error.png", "fig4_11_trajectories.png", "pareto_compute_vs_error.png"])
+    for name in figures:
+        data = (tmp_path / "figures" / name).read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 10_000, name
+        assert f"](figures/{name})" in text
+    with (tmp_path / "summary.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert sorted(r["label"] for r in rows) == ["adaptive", "static_0.1s", "static_2.2s",
+                                                "static_2s", "threshold"]
+    assert {r["label"]: r["status"] for r in rows}["static_2.2s"] == "fail"
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["baseline"] == "static_0.1s"
+
+
+def test_build_report_without_runs_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(ReportError, match="no runs/ folder"):
+        build_report(tmp_path)
