@@ -151,8 +151,14 @@ def pipeline_graph(params: Params) -> dict[str, tuple[int, int]]:
 
 
 def node_command(name: str, params_file: Path) -> list[str]:
-    return [sys.executable, "-m", f"adaptive_lio_sam.nodes.{name}", "--ros-args",
-            "--params-file", str(params_file)]
+    """The node's process. ``SLAM_RUN_PROFILE=<node>[,<node>...]`` runs those nodes under
+    cProfile, writing ``<params folder>/logs/<node>.prof`` (for developers)."""
+    args = ["--ros-args", "--params-file", str(params_file)]
+    if name in os.environ.get("SLAM_RUN_PROFILE", "").split(","):
+        prof = params_file.parent / "logs" / f"{name}.prof"
+        return [sys.executable, "-m", "cProfile", "-o", str(prof), "-m",
+                f"adaptive_lio_sam.nodes.{name}", *args]
+    return [sys.executable, "-m", f"adaptive_lio_sam.nodes.{name}", *args]
 
 
 def run_pipeline(cfg: RunConfig, params: Params) -> int:

@@ -1,0 +1,942 @@
+"""slam_benchmark: how fast each stage is, how the real pipeline keeps up, and how it compares
+with KISS-ICP on the same scans.
+
+    slam_benchmark                                  # data/park (generated if absent), all parts
+    slam_benchmark --scans 300 --skip-ros           # offline stages and the peer on 300 scans
+    slam_benchmark --bag BAG --out DIR --json FILE
+
+Three parts, printed as one table and written as JSON (``--json``, default ``benchmark.json`` in
+``--out``):
+
+1. Offline stages (ROS-free): the cores driven from the bag in log-time order and wired as the
+   nodes wire them (IMU -> preintegration -> IMU odometry -> image projection -> features ->
+   mapping gate at the static 0.1 s interval -> mapping cycle -> loop detection at
+   ``loopClosureFrequency`` -> correction of the preintegration; GPS fixes to the mapper), each
+   core call timed in wall time and process CPU time. No message transport: clean per-stage
+   numbers, like KISS-ICP's ``pipeline.py`` over a dataset.
+2. ROS pipeline: ``slam_run``'s ``run_pipeline`` in lossless mode (no scan dropped) with the
+   static 0.1 s policy and with the adaptive policy: real-time factor, scan accounting, mapping
+   cycle times inside the node, ATE, and the peak RSS of every process.
+3. Peer: KISS-ICP (optional, ``pip install kiss-icp==1.3.0``) on the same raw scans (x, y, z
+   and per-point times, no deskew by us), beside our pipeline with LiDAR + IMU + GPS + loop
+   closure (part 1's run) and with LiDAR + IMU only (no GPS, no loop closure): time per scan and
+   ATE against the bag's ground truth after SE(3) alignment.
+
+Targets (this project, a 2-core machine) are printed beside the measured values with
+met / not met; a miss does not fail the benchmark.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterator, Sequence
+
+import numpy as np
+
+from ..bagio import BagError, BagReader
+from ..config import ConfigError, Params, default_config_dir, load_params
+from ..conversions import (
+    CloudLayoutError,
+    imu_to_sample,
+    navsatfix_to_fix,
+    pointcloud2_to_array,
+    stamp_to_ns,
+)
+from ..core.cloud_info import LABEL_EDGE, LABEL_SURFACE, CloudInfo
+from ..core.evaluation import (
+    EvaluationError,
+    Trajectory,
+    associate,
+    ate,
+    path_length,
+    read_tum,
+    write_tum,
+)
+from ..core.features import get_feature_extractor
+from ..core.imu_frame import get_imu_extrinsics, imu_arrays_to_lidar
+from ..core.imu_preintegration import ImuInputError, get_imu_preintegrator
+from ..core.map_optimization import map_optimizer_from_params
+from ..core.mapping_gate import MappingGate
+from ..core.projection import (
+    OUTCOME_DESKEWED,
+    OUTCOME_DROPPED,
+    CloudFormatError,
+    ScanOutcome,
+    get_image_projection_pipeline,
+    scan_from_points,
+)
+from .kiss_icp_peer import KissIcpPeer, PeerSettings, PeerUnavailable, peer_pose_time
+
+__all__ = [
+    "BenchmarkError",
+    "Target",
+    "TARGETS",
+    "LIDAR_IMU_ONLY",
+    "ROS_POLICIES",
+    "StageClock",
+    "OfflinePipeline",
+    "timing_summary",
+    "stream_bag",
+    "run_offline",
+    "run_peer",
+    "trajectory_error",
+    "ros_param_files",
+    "ros_summary",
+    "run_ros",
+    "evaluate_targets",
+    "format_report",
+    "build_arg_parser",
+    "main",
+]
+
+PROG = "slam_benchmark"
+DEFAULT_BAG = Path("data") / "park"
+# Our pipeline without the two global corrections KISS-ICP does not have
+LIDAR_IMU_ONLY = ("loopClosureEnableFlag:=false", "gpsTopic:=gps_disabled")
+ROS_POLICIES = ("static", "adaptive")
+# Estimates are compared with the reference interpolated at their own stamps; a 10 Hz ground
+# truth has a pose within 0.05 s of any stamp inside its span, so 0.1 s only drops the outside
+_ATE_MAX_DT = 0.1
+# IMU read past the last scan of a --scans limit, so that its sweep is covered
+_TAIL_S = 0.5
+
+
+class BenchmarkError(Exception):
+    """The benchmark cannot run as asked; the message says what is wrong and what to do."""
+
+
+# --------------------------------------------------------------------------------------------
+# Timing
+# --------------------------------------------------------------------------------------------
+def _now() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def _since(start: tuple[float, float]) -> tuple[float, float]:
+    wall, cpu = _now()
+    return wall - start[0], cpu - start[1]
+
+
+def timing_summary(wall_s: Sequence[float], cpu_s: Sequence[float] | None = None) -> dict[str, Any]:
+    """``count`` and wall-time ``median_ms``, ``p95_ms``, ``mean_ms``, ``max_ms`` (plus
+    ``cpu_median_ms`` / ``cpu_mean_ms`` from ``cpu_s``) of per-call seconds; only ``count`` 0
+    when there are none."""
+    wall = np.asarray(wall_s, dtype=float) * 1e3
+    if wall.size == 0:
+        return {"count": 0}
+    out = {"count": int(wall.size), "median_ms": float(np.median(wall)),
+           "p95_ms": float(np.percentile(wall, 95)), "mean_ms": float(wall.mean()),
+           "max_ms": float(wall.max()), "total_s": float(wall.sum() / 1e3)}
+    if cpu_s is not None and len(cpu_s):
+        cpu = np.asarray(cpu_s, dtype=float) * 1e3
+        out["cpu_median_ms"] = float(np.median(cpu))
+        out["cpu_mean_ms"] = float(cpu.mean())
+    return out
+
+
+class StageClock:
+    """Wall seconds (``perf_counter``) and CPU seconds (``process_time``: every thread of this
+    process, as open3d and pykdtree run helper threads) of each call, per stage name."""
+
+    def __init__(self) -> None:
+        self.wall: dict[str, list[float]] = {}
+        self.cpu: dict[str, list[float]] = {}
+
+    def add(self, stage: str, wall: float, cpu: float) -> None:
+        self.wall.setdefault(stage, []).append(wall)
+        self.cpu.setdefault(stage, []).append(cpu)
+
+    def summary(self) -> dict[str, dict[str, Any]]:
+        return {stage: timing_summary(self.wall[stage], self.cpu[stage]) for stage in self.wall}
+
+
+# --------------------------------------------------------------------------------------------
+# Reading the bag
+# --------------------------------------------------------------------------------------------
+def _topics(reader: BagReader, params: Params, kinds: Sequence[str]) -> dict[str, str]:
+    """bag topic -> kind ("cloud", "imu", "gps"); the cloud and IMU topics must exist (BagError
+    lists the bag's topics), GPS is used when the bag has it."""
+    out = {}
+    wanted = {"cloud": params.pointCloudTopic, "imu": params.imuTopic, "gps": params.gpsTopic}
+    for kind in kinds:
+        try:
+            out[reader.resolve_topic(wanted[kind])] = kind
+        except BagError as exc:
+            if kind != "gps":
+                name = "pointCloudTopic" if kind == "cloud" else "imuTopic"
+                raise BagError(f"{exc}; set {name} with -p {name}:=TOPIC") from None
+    return out
+
+
+def stream_bag(bag: Path, params: Params, *, kinds: Sequence[str] = ("cloud", "imu", "gps"),
+               max_scans: int | None = None) -> Iterator[tuple[str, Any]]:
+    """(kind, decoded message) in log-time order, for the topics of ``params``. With
+    ``max_scans``, stops half a second of log time after that many clouds (IMU and GPS only in
+    that tail). Messages are rosbags objects with the ROS 2 field names, which the readers of
+    ``conversions`` take as they take rclpy messages."""
+    with BagReader(bag) as reader:
+        kind_of = _topics(reader, params, kinds)
+        n_clouds = 0
+        stop_ns: int | None = None
+        for raw in reader.messages(list(kind_of)):
+            kind = kind_of[raw.topic]
+            if stop_ns is not None:
+                if raw.log_time_ns > stop_ns:
+                    break
+                if kind == "cloud":
+                    continue
+            yield kind, reader.decode(raw)
+            if kind == "cloud":
+                n_clouds += 1
+                if max_scans is not None and n_clouds >= max_scans:
+                    stop_ns = raw.log_time_ns + int(_TAIL_S * 1e9)
+
+
+def _scan_count(bag: Path, params: Params) -> int:
+    with BagReader(bag) as reader:
+        topic = next(t for t, k in _topics(reader, params, ("cloud", "imu")).items() if k == "cloud")
+        return reader.info.topics[topic].count
+
+
+# --------------------------------------------------------------------------------------------
+# Part 1: the cores, offline
+# --------------------------------------------------------------------------------------------
+class OfflinePipeline:
+    """The pipeline's cores wired as the nodes wire them, fed one bag message at a time and
+    run synchronously (like the lossless replay: every scan is processed). Every core call is
+    timed into :attr:`clock`; stage names: ``projection_deskew`` (per scan, the call that
+    produced it plus its queuing), ``features``, ``front_end`` (their sum per scan),
+    ``mapping_cycle`` (``MapOptimizer.process``, as the node's ``wall_ms``), ``loop_detection``,
+    ``imu_add_imu`` (per IMU message), ``imu_correction`` (per mapping cycle),
+    ``projection_imu`` (IMU buffering in image projection) and ``per_scan_total`` (everything
+    one scan cost, with the IMU messages since the previous scan)."""
+
+    def __init__(self, params: Params, *, use_gps: bool = True) -> None:
+        self.params = params
+        self.use_gps = use_gps
+        self.projection = get_image_projection_pipeline(params)
+        self.extractor = get_feature_extractor(params)
+        self.mapper = map_optimizer_from_params(params)
+        self.preintegration = get_imu_preintegrator(params)
+        self.extrinsics = get_imu_extrinsics(params)
+        self.gate = MappingGate(params.mappingProcessInterval)
+        self.loop_period = 1.0 / params.loopClosureFrequency
+        self.clock = StageClock()
+        self.counts: Counter[str] = Counter()
+        self.drop_reasons: Counter[str] = Counter()
+        self.first_error: str | None = None
+        self._queued: dict[int, tuple[float, float]] = {}
+        self._imu_since_scan = [0.0, 0.0]
+        self._last_loop: float | None = None
+
+    # ---------------------------------------------------------------- inputs
+    def add_imu(self, msg: Any) -> None:
+        """One sensor_msgs/Imu: preintegration first (its IMU odometry feeds the deskew
+        translation and the initial guess), then image projection's IMU buffer."""
+        sample = imu_to_sample(msg)
+        acc, gyr, _ = imu_arrays_to_lidar(self.extrinsics, sample.acc[None], sample.gyr[None])
+        start = _now()
+        try:
+            odom = self.preintegration.add_imu(sample.t, acc[0], gyr[0])
+        except ImuInputError as exc:
+            self._error("imu_rejected", str(exc))
+            odom = None
+        else:
+            self._imu_time("imu_add_imu", _since(start))
+        if odom is not None:
+            self.projection.add_odometry(odom.t, odom.pose)
+        start = _now()
+        self.projection.add_imu(sample)
+        outcomes = self.projection.poll()
+        spent = _since(start)
+        if outcomes:
+            self._handle(outcomes, spent)
+        else:
+            self._imu_time("projection_imu", spent)
+
+    def add_cloud(self, msg: Any) -> None:
+        """One sensor_msgs/PointCloud2."""
+        self.counts["scans_in"] += 1
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        try:
+            points = pointcloud2_to_array(msg)
+        except CloudLayoutError as exc:
+            self._handle([self.projection.drop(stamp_ns, f"unreadable cloud: {exc}")], (0.0, 0.0))
+            return
+        start = _now()
+        outcomes = self.projection.add_scan(points, stamp_ns, msg.header.frame_id)
+        spent = _since(start)
+        if outcomes:
+            self._handle(outcomes, spent)
+        else:
+            self._queued[stamp_ns] = spent  # waits for its IMU: the work is charged to it later
+
+    def add_gps(self, msg: Any) -> None:
+        """One sensor_msgs/NavSatFix (ignored without ``use_gps``)."""
+        if self.use_gps:
+            self.counts["gps_fixes"] += 1
+            self.mapper.add_gps_fix(navsatfix_to_fix(msg))
+
+    def finish(self) -> None:
+        """End of the bag: the scans still waiting for IMU go through without it."""
+        start = _now()
+        outcomes = self.projection.flush()
+        if outcomes:
+            self._handle(outcomes, _since(start))
+
+    # ---------------------------------------------------------------- stages
+    def _imu_time(self, stage: str, spent: tuple[float, float]) -> None:
+        self.clock.add(stage, *spent)
+        self._imu_since_scan[0] += spent[0]
+        self._imu_since_scan[1] += spent[1]
+
+    def _error(self, key: str, message: str) -> None:
+        self.counts[key] += 1
+        if self.first_error is None:
+            self.first_error = f"{key}: {message}"
+
+    def _handle(self, outcomes: list[ScanOutcome], spent: tuple[float, float]) -> None:
+        share = (spent[0] / len(outcomes), spent[1] / len(outcomes))
+        for o in outcomes:
+            queued = self._queued.pop(o.stamp_ns, (0.0, 0.0))
+            projection = (queued[0] + share[0], queued[1] + share[1])
+            if o.status == OUTCOME_DROPPED:
+                self.counts["dropped"] += 1
+                self.drop_reasons[f"image projection: {o.reason}"] += 1
+                continue
+            self.clock.add("projection_deskew", *projection)
+            if o.status != OUTCOME_DESKEWED:
+                self.counts["not_deskewed"] += 1
+            start = _now()
+            try:
+                feature_cloud = self.extractor.extract(o.cloud_info).feature_cloud
+            except ValueError as exc:
+                self.counts["dropped"] += 1
+                self.drop_reasons[f"feature extraction: {exc}"] += 1
+                continue
+            features = _since(start)
+            self.clock.add("features", *features)
+            self.clock.add("front_end", projection[0] + features[0], projection[1] + features[1])
+            back = self._map(feature_cloud)
+            total = [projection[i] + features[i] + back[i] + self._imu_since_scan[i] for i in (0, 1)]
+            self.clock.add("per_scan_total", *total)
+            self._imu_since_scan = [0.0, 0.0]
+
+    def _map(self, ci: CloudInfo) -> tuple[float, float]:
+        """Gate, mapping cycle, loop detection and preintegration correction of one scan;
+        returns their (wall, CPU) seconds."""
+        if not self.gate.should_run(ci.stamp_ns):
+            self.counts["skipped"] += 1
+            return 0.0, 0.0
+        corner, surf = ci.xyz(LABEL_EDGE), ci.xyz(LABEL_SURFACE)
+        start = _now()
+        try:
+            res = self.mapper.process(ci.stamp, corner, surf, ci.meta)
+        except Exception as exc:  # noqa: BLE001 - as the node: one bad scan must not end mapping
+            self.counts["dropped"] += 1
+            self.drop_reasons[f"mapping cycle error: {exc!r}"] += 1
+            self._error("mapping_errors", repr(exc))
+            return _since(start)
+        cycle = _since(start)
+        self.clock.add("mapping_cycle", *cycle)
+        self.counts["mapped"] += 1
+        self.counts["degenerate"] += int(res.degenerate)
+        spent = list(cycle)
+        if self.params.loopClosureEnableFlag and (
+                self._last_loop is None or ci.stamp - self._last_loop >= self.loop_period):
+            self._last_loop = ci.stamp
+            start = _now()
+            self.mapper.detect_loop()
+            loop = _since(start)
+            self.clock.add("loop_detection", *loop)
+            spent = [spent[i] + loop[i] for i in (0, 1)]
+        start = _now()
+        try:
+            self.preintegration.add_lidar_odometry(ci.stamp, res.incremental_pose,
+                                                   degenerate=res.degenerate)
+        except ImuInputError as exc:
+            self._error("corrections_rejected", str(exc))
+        correction = _since(start)
+        self.clock.add("imu_correction", *correction)
+        return spent[0] + correction[0], spent[1] + correction[1]
+
+    # ---------------------------------------------------------------- results
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every mapped scan's pose (after the graph's corrections) at its stamp."""
+        return self.mapper.scan_trajectory()
+
+    def result(self) -> dict[str, Any]:
+        imu = self.preintegration.stats
+        return {
+            "stages": self.clock.summary(),
+            "counts": {"scans": self.counts["scans_in"], "mapped": self.counts["mapped"],
+                       "skipped": self.counts["skipped"], "dropped": self.counts["dropped"],
+                       "not_deskewed": self.counts["not_deskewed"],
+                       "degenerate_cycles": self.counts["degenerate"],
+                       "mapping_errors": self.counts["mapping_errors"],
+                       "imu_rejected": self.counts["imu_rejected"],
+                       "corrections_rejected": self.counts["corrections_rejected"]},
+            "drop_reasons": dict(self.drop_reasons),
+            "first_error": self.first_error,
+            "keyframes": len(self.mapper.keyframes),
+            "loop_factors": self.mapper.graph.n_loop_factors,
+            "gps_factors": self.mapper.graph.n_gps_factors,
+            "imu_failure_resets": imu.get("failure_resets"),
+            "mapping_interval_s": self.params.mappingProcessInterval,
+            "gps_fixes": self.counts["gps_fixes"],
+            "sensors": "LiDAR + IMU" + (" + GPS" if self.counts["gps_fixes"] else "")
+                       + (" + loop closure" if self.params.loopClosureEnableFlag else ""),
+        }
+
+
+def _progress(label: str, total: int | None) -> Callable[[int], None]:
+    start = time.monotonic()
+    every = max(50, (total or 1000) // 10)
+
+    def report(n: int) -> None:
+        if n % every == 0 or n == total:
+            of = f"/{total}" if total else ""
+            print(f"  {label}: {n}{of} scans, {time.monotonic() - start:.0f} s", file=sys.stderr,
+                  flush=True)
+    return report
+
+
+def run_offline(bag: Path, params: Params, *, max_scans: int | None = None,
+                use_gps: bool = True, progress: Callable[[int], None] | None = None
+                ) -> OfflinePipeline:
+    """Run :class:`OfflinePipeline` over the bag (the first ``max_scans`` scans)."""
+    pipe = OfflinePipeline(params, use_gps=use_gps)
+    handlers = {"cloud": pipe.add_cloud, "imu": pipe.add_imu, "gps": pipe.add_gps}
+    for kind, msg in stream_bag(bag, params, max_scans=max_scans):
+        handlers[kind](msg)
+        if kind == "cloud" and progress is not None:
+            progress(pipe.counts["scans_in"])
+    pipe.finish()
+    return pipe
+
+
+# --------------------------------------------------------------------------------------------
+# Part 3: the peer
+# --------------------------------------------------------------------------------------------
+def run_peer(bag: Path, params: Params, settings: PeerSettings, *, max_scans: int | None = None,
+             progress: Callable[[int], None] | None = None) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+    """KISS-ICP over the raw scans: (result with ``register`` timings, pose stamps, poses).
+    Raises PeerUnavailable when kiss-icp is not installed."""
+    peer = KissIcpPeer(settings)
+    clock = StageClock()
+    stamps: list[float] = []
+    poses: list[np.ndarray] = []
+    skipped: Counter[str] = Counter()
+    n = 0
+    for _, msg in stream_bag(bag, params, kinds=("cloud",), max_scans=max_scans):
+        n += 1
+        try:
+            scan = scan_from_points(pointcloud2_to_array(msg), stamp_to_ns(msg.header.stamp))
+        except (CloudLayoutError, CloudFormatError) as exc:
+            skipped[f"unreadable cloud: {exc}"] += 1
+            continue
+        start = _now()
+        pose = peer.register(scan.xyz, scan.time)
+        clock.add("register", *_since(start))
+        t = peer_pose_time(scan.stamp, scan.time, settings.deskew)
+        if stamps and t <= stamps[-1]:
+            skipped["pose time not after the previous one"] += 1
+            continue
+        stamps.append(t)
+        poses.append(pose)
+        if progress is not None:
+            progress(n)
+    result = {"stages": clock.summary(), "version": peer.version, "settings": settings.describe(),
+              "sensors": "LiDAR only", "scans": n, "skipped": dict(skipped),
+              "pose_time": "stamp + latest point time (KISS-ICP deskews to the scan end)"
+              if settings.deskew else "stamp + half a sweep (no deskew)"}
+    return result, np.asarray(stamps), np.asarray(poses).reshape(-1, 4, 4)
+
+
+# --------------------------------------------------------------------------------------------
+# Accuracy
+# --------------------------------------------------------------------------------------------
+def trajectory_error(reference: Trajectory | None, stamps: np.ndarray, poses: np.ndarray
+                     ) -> dict[str, Any]:
+    """ATE (evo APE, translation, SE(3)-aligned) of an estimate against the ground truth
+    interpolated at its stamps; ``ate_rmse_m`` None with a ``reason`` when it cannot be had."""
+    if reference is None:
+        return {"ate_rmse_m": None, "reason": "the bag has no ground_truth*.txt beside it"}
+    try:
+        est = Trajectory(np.asarray(stamps, dtype=float), np.asarray(poses, dtype=float).reshape(-1, 4, 4))
+        ref_m, est_m = associate(reference, est, max_dt=_ATE_MAX_DT, method="interpolate")
+        res = ate(ref_m, est_m, align_method="se3")
+    except EvaluationError as exc:
+        return {"ate_rmse_m": None, "reason": str(exc)}
+    return {"ate_rmse_m": res.stats.rmse, "ate_mean_m": res.stats.mean, "ate_max_m": res.stats.max,
+            "final_error_m": float(res.errors[-1]), "poses": len(est_m),
+            "path_length_m": path_length(ref_m), "alignment": "se3"}
+
+
+def _save_trajectory(path: Path, stamps: np.ndarray, poses: np.ndarray) -> str | None:
+    if len(stamps) == 0:
+        return None
+    try:
+        write_tum(Trajectory(stamps, poses), path)
+    except (EvaluationError, OSError):
+        return None
+    return str(path)
+
+
+# --------------------------------------------------------------------------------------------
+# Part 2: the ROS pipeline
+# --------------------------------------------------------------------------------------------
+def ros_param_files(bag: Path, policy: str, extra: Sequence[Path] = ()) -> list[Path]:
+    """config/params.yaml, the bag's own ``sim_params.yaml`` when it has one (synthetic bags),
+    the policy file of config/policies, then ``extra`` (later files win)."""
+    cfg = default_config_dir()
+    policy_file = cfg / "policies" / f"{policy}.yaml"
+    if not policy_file.is_file():
+        raise BenchmarkError(f"no policy file {policy_file}: the installed config is incomplete")
+    files = [cfg / "params.yaml"]
+    sim = (bag if bag.is_dir() else bag.parent) / "sim_params.yaml"
+    if sim.is_file():
+        files.append(sim)
+    return files + [policy_file, *extra]
+
+
+def ros_summary(metrics: dict[str, Any], *, exit_code: int | None = None,
+                run_dir: Path | None = None) -> dict[str, Any]:
+    """The benchmark's view of a slam_run metrics.json: real-time factor, scan accounting,
+    in-node cycle times, ATE and per-process peak RSS (``peak_rss_mb``: the largest pipeline
+    node; the bag player is the data source, not part of the robot's pipeline)."""
+    from .run import PIPELINE_NODES
+
+    s = metrics.get("summary") or {}
+    per_node = {}
+    for name, v in (metrics.get("per_node") or {}).items():
+        per_node[name] = {"rss_max_mb": v.get("rss_max_mb"), "cpu_mean_percent": v.get("cpu_mean_percent"),
+                          "cpu_max_percent": v.get("cpu_max_percent"), "cpu_seconds": v.get("cpu_seconds")}
+    rss = {n: v["rss_max_mb"] for n, v in per_node.items()
+           if n in PIPELINE_NODES and v.get("rss_max_mb") is not None}
+    peak = max(rss, key=rss.get) if rss else None
+    keys = ("policy", "real_time_factor", "wall_time_s", "bag_duration_s", "scans_received",
+            "scans_processed", "scans_skipped", "scans_dropped", "mapping_cycles",
+            "mapping_cycle_ms_median", "mapping_cycle_ms_p95", "ate_rmse_m", "keyframes",
+            "loop_factors", "gps_factors", "rss_total_max_mb", "lossless", "interrupted")
+    out = {k: s.get(k) for k in keys}
+    out.update({"exit_code": exit_code, "run_dir": str(run_dir) if run_dir else None,
+                "per_node": per_node, "peak_rss_mb": rss[peak] if peak else None,
+                "peak_rss_process": peak})
+    return out
+
+
+def run_ros(bag: Path, policy: str, out_dir: Path, *, extra_files: Sequence[Path] = (),
+            overrides: Sequence[str] = ()) -> dict[str, Any]:
+    """One lossless slam_run of the bag with ``policy`` into ``out_dir``; :func:`ros_summary`
+    of its metrics. Ctrl-C stops it (the run folder is kept) and is raised again."""
+    from .run import RunConfig, run_pipeline
+
+    files = ros_param_files(bag, policy, extra_files)
+    params = load_params(files, list(overrides))
+    cfg = RunConfig(bag=bag, param_files=files, overrides=list(overrides), out_dir=out_dir,
+                    lossless=True, quiet=True)
+    code = run_pipeline(cfg, params)
+    if code == 130:
+        raise KeyboardInterrupt
+    metrics_file = out_dir / "metrics.json"
+    if not metrics_file.is_file():
+        return {"policy": policy, "exit_code": code, "run_dir": str(out_dir),
+                "error": f"slam_run exited with code {code} and wrote no metrics.json; see "
+                         f"{out_dir / 'logs'}"}
+    out = ros_summary(json.loads(metrics_file.read_text()), exit_code=code, run_dir=out_dir)
+    if code != 0:
+        out["error"] = f"slam_run exited with code {code}; see {out_dir / 'logs'}"
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Targets and the report
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Target:
+    """One performance target: ``measured <op> limit``."""
+
+    key: str
+    label: str
+    op: str      # "<=" or ">="
+    limit: float
+    unit: str
+
+    def met(self, value: float | None) -> bool | None:
+        if value is None:
+            return None
+        return bool(value <= self.limit) if self.op == "<=" else bool(value >= self.limit)
+
+
+TARGETS = (
+    Target("mapping_cycle_median_ms", "mapping cycle, median (offline, 0.1 s, every scan)",
+           "<=", 50.0, "ms"),
+    Target("front_end_median_ms", "front end per scan, median (projection + deskew + features)",
+           "<=", 15.0, "ms"),
+    Target("adaptive_real_time_factor", "lossless adaptive ROS run, real-time factor",
+           ">=", 3.0, "x"),
+    Target("peak_rss_mb", "peak RSS of one pipeline process (ROS runs)", "<=", 500.0, "MB"),
+)
+
+
+def _get(d: Any, *path: str) -> Any:
+    for key in path:
+        if not isinstance(d, dict):
+            return None
+        d = d.get(key)
+    return d
+
+
+def target_values(result: dict[str, Any]) -> dict[str, float | None]:
+    """The measured value of each target from a benchmark result (None: not measured)."""
+    ros = result.get("ros") or {}
+    rss = [r.get("peak_rss_mb") for r in ros.values() if isinstance(r, dict)]
+    rss = [v for v in rss if v is not None]
+    return {
+        "mapping_cycle_median_ms": _get(result, "offline", "stages", "mapping_cycle", "median_ms"),
+        "front_end_median_ms": _get(result, "offline", "stages", "front_end", "median_ms"),
+        "adaptive_real_time_factor": _get(ros, "adaptive", "real_time_factor"),
+        "peak_rss_mb": max(rss) if rss else None,
+    }
+
+
+def evaluate_targets(result: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each target with its measured value and ``met`` (True, False, or None: not measured)."""
+    values = target_values(result)
+    return [{"key": t.key, "label": t.label, "target": f"{t.op} {t.limit:g} {t.unit}",
+             "limit": t.limit, "op": t.op, "unit": t.unit, "measured": values[t.key],
+             "met": t.met(values[t.key])} for t in TARGETS]
+
+
+def _f(v: Any, spec: str = ".1f", unit: str = "") -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "n/a"
+    return f"{v:{spec}}{unit}"
+
+
+_STAGE_ROWS = (
+    ("projection_deskew", "image projection + deskew (per scan)", 1.0, "ms"),
+    ("features", "feature extraction (per scan)", 1.0, "ms"),
+    ("front_end", "front end: both (per scan)", 1.0, "ms"),
+    ("mapping_cycle", "mapping cycle (per mapped scan)", 1.0, "ms"),
+    ("loop_detection", "loop detection (per attempt)", 1.0, "ms"),
+    ("imu_add_imu", "IMU preintegration add_imu (per IMU msg)", 1e3, "us"),
+    ("imu_correction", "IMU preintegration correction (per cycle)", 1.0, "ms"),
+    ("per_scan_total", "everything, per scan", 1.0, "ms"),
+)
+
+
+def _stage_lines(stages: dict[str, Any]) -> list[str]:
+    lines = [f"  {'stage':<44}{'median':>10}{'p95':>10}{'mean':>10}{'CPU med':>10}{'calls':>8}"]
+    for key, label, scale, unit in _STAGE_ROWS:
+        s = stages.get(key)
+        if not s or not s.get("count"):
+            continue
+        cells = [_f(s.get(k) * scale if s.get(k) is not None else None, ".2f" if unit == "ms" else ".0f",
+                    f" {unit}") for k in ("median_ms", "p95_ms", "mean_ms", "cpu_median_ms")]
+        lines.append(f"  {label:<44}" + "".join(f"{c:>10}" for c in cells) + f"{s['count']:>8}")
+    return lines
+
+
+def format_report(result: dict[str, Any]) -> str:
+    """The benchmark's table (every part present in ``result``, then the targets)."""
+    env = result.get("environment") or {}
+    loads = ", ".join(f"{k} {v:.1f}" for k, v in (env.get("load_by_part") or {}).items())
+    lines = [f"slam_benchmark: {result.get('bag')}, {env.get('cpus', '?')} CPUs; 1-min load average "
+             f"as each part started: {loads or 'n/a'}, at the end {_f(env.get('load_end'), '.1f')}",
+             "(a load above the CPU count means other work inflated the wall times; CPU times "
+             "count this process's own work)"]
+    off = result.get("offline")
+    if off:
+        c = off.get("counts", {})
+        lines += ["", f"offline stages (cores driven from the bag, ROS-free; {c.get('scans', 0)} scans, "
+                      f"{c.get('mapped', 0)} mapped at {off.get('mapping_interval_s')} s, "
+                      f"{c.get('skipped', 0)} skipped, {c.get('dropped', 0)} dropped, "
+                      f"{c.get('not_deskewed', 0)} not deskewed):"]
+        lines += _stage_lines(off.get("stages", {}))
+        if off.get("first_error"):
+            lines.append(f"  first error: {off['first_error']}")
+    ros = result.get("ros")
+    if ros:
+        lines += ["", "ROS pipeline (slam_run, lossless):"]
+        cols = [p for p in ROS_POLICIES if p in ros] + [p for p in ros if p not in ROS_POLICIES]
+        head = {"static": "static 0.1 s", "adaptive": "adaptive"}
+        lines.append(f"  {'':<34}" + "".join(f"{head.get(p, p):>16}" for p in cols))
+
+        def row(label: str, fn: Callable[[dict], str]) -> None:
+            lines.append(f"  {label:<34}" + "".join(f"{fn(ros[p]):>16}" for p in cols))
+
+        row("real-time factor", lambda r: _f(r.get("real_time_factor"), ".2f", "x"))
+        row("wall time", lambda r: _f(r.get("wall_time_s"), ".0f", " s"))
+        row("scans processed/skipped/dropped", lambda r: "/".join(
+            _f(r.get(k), "d") for k in ("scans_processed", "scans_skipped", "scans_dropped")))
+        row("mapping cycle median / p95", lambda r: f"{_f(r.get('mapping_cycle_ms_median'))}/"
+                                                   f"{_f(r.get('mapping_cycle_ms_p95'), '.0f')} ms")
+        row("ATE RMSE", lambda r: _f(r.get("ate_rmse_m"), ".3f", " m"))
+        nodes = sorted({n for r in ros.values() for n in (r.get("per_node") or {})})
+        for n in nodes:
+            row(f"peak RSS {n}", lambda r, n=n: _f(_get(r, "per_node", n, "rss_max_mb"), ".0f", " MB"))
+        row("peak RSS, all nodes together", lambda r: _f(r.get("rss_total_max_mb"), ".0f", " MB"))
+        for p in cols:
+            if ros[p].get("error"):
+                lines.append(f"  {p}: {ros[p]['error']}")
+    peer = result.get("peer")
+    if peer:
+        methods = peer.get("methods", [])
+        width = max([len(m["label"]) for m in methods] + [6]) + 2
+        lines += ["", "side by side on the same scans (time per scan in ms; ATE in m, SE(3)-aligned "
+                      "to the ground truth):",
+                  f"  {'method':<{width}}{'median':>8}{'p95':>8}{'mean':>8}{'CPU med':>9}"
+                  f"{'ATE RMSE':>10}{'max':>8}{'final':>8}"]
+        for entry in methods:
+            t = entry.get("time") or {}
+            a = entry.get("accuracy") or {}
+            lines.append(f"  {entry['label']:<{width}}{_f(t.get('median_ms')):>8}{_f(t.get('p95_ms')):>8}"
+                         f"{_f(t.get('mean_ms')):>8}{_f(t.get('cpu_median_ms')):>9}"
+                         f"{_f(a.get('ate_rmse_m'), '.3f'):>10}"
+                         f"{_f(a.get('ate_max_m'), '.2f'):>8}{_f(a.get('final_error_m'), '.2f'):>8}")
+            if a.get("ate_rmse_m") is None and a.get("reason"):
+                lines.append(f"    no ATE: {a['reason']}")
+        for note in peer.get("notes", []):
+            lines.append(f"  {note}")
+    targets = result.get("targets") or evaluate_targets(result)
+    lines += ["", "targets:"]
+    for t in targets:
+        verdict = {True: "met", False: "NOT MET", None: "not measured"}[t["met"]]
+        lines.append(f"  {t['label']:<62} {t['target']:>10}   measured "
+                     f"{_f(t['measured'], '.2f', ' ' + t['unit']):>12}   {verdict}")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# Command line
+# --------------------------------------------------------------------------------------------
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: must be >= 1")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (value > 0 and np.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"{value}: must be > 0")
+    return value
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line instead of usage + message
+        raise BenchmarkError(message)
+
+
+def build_arg_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog=PROG, description="Per-stage timing of adaptive_lio_sam, the real-time "
+                 "factor and memory of the ROS pipeline, and KISS-ICP side by side.")
+    ap.add_argument("--bag", type=Path, help=f"rosbag2 folder or ROS 1 .bag (default {DEFAULT_BAG}, "
+                    "generated with the park preset when absent)")
+    ap.add_argument("--scans", type=_positive_int, help="limit the offline stages and the peer to "
+                    "the first N scans (default: all; the ROS runs replay the whole bag)")
+    ap.add_argument("--skip-ros", action="store_true", help="no ROS runs (no real-time factor, no RSS)")
+    ap.add_argument("--skip-peer", action="store_true", help="no KISS-ICP and no LiDAR+IMU-only run")
+    ap.add_argument("--out", type=Path, help="folder for the runs, trajectories and JSON "
+                    "(default runs/benchmark_<time>; must be empty or new)")
+    ap.add_argument("--json", type=Path, help="results file (default benchmark.json in --out)")
+    ap.add_argument("--params", action="append", type=Path, default=[],
+                    help="parameter YAML layered on top of params.yaml and the policy (repeatable)")
+    ap.add_argument("-p", dest="overrides", action="append", default=[], metavar="NAME:=VALUE",
+                    help="parameter override for every part (repeatable)")
+    ap.add_argument("--peer-voxel-size", type=_positive_float,
+                    help="KISS-ICP voxel size, m (default: its rule, max range / 100)")
+    ap.add_argument("--peer-max-range", type=_positive_float, default=100.0,
+                    help="KISS-ICP max range, m (default 100: the VLP-16's)")
+    ap.add_argument("--peer-max-points-per-voxel", type=_positive_int, default=20,
+                    help="KISS-ICP map points per voxel (default 20, its own)")
+    ap.add_argument("--peer-threads", type=_positive_int, default=1,
+                    help="KISS-ICP threads (default 1: per core, as our single-threaded stages)")
+    return ap
+
+
+def _load(files: Sequence[Path], overrides: Sequence[str]) -> Params:
+    try:
+        return load_params(files, list(overrides))
+    except ConfigError as exc:
+        raise BenchmarkError(str(exc)) from None
+
+
+def _prepare_bag(bag: Path | None) -> Path:
+    if bag is not None:
+        if not bag.exists():
+            raise BenchmarkError(f"bag {bag} does not exist")
+        return bag
+    if DEFAULT_BAG.exists():
+        return DEFAULT_BAG
+    from ..sim import make_bag
+
+    print(f"{PROG}: {DEFAULT_BAG} is absent: generating the park bag (2 min of VLP-16 + IMU + "
+          "GPS; a few minutes) ...", file=sys.stderr, flush=True)
+    return make_bag(DEFAULT_BAG.parent, "park", name=DEFAULT_BAG.name).path
+
+
+def _environment() -> dict[str, Any]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    versions = {}
+    for pkg in ("numpy", "gtsam", "open3d", "kiss-icp"):
+        try:
+            versions[pkg] = version(pkg)
+        except PackageNotFoundError:
+            versions[pkg] = None
+    return {"cpus": os.cpu_count(), "machine": platform.machine(), "python": platform.python_version(),
+            "load_start": os.getloadavg()[0], "load_by_part": {}, "versions": versions}
+
+
+def _write(path: Path, result: dict[str, Any]) -> None:
+    path.write_text(json.dumps(result, indent=2, default=float) + "\n")
+
+
+def _run(args: argparse.Namespace) -> dict[str, Any]:
+    bag = _prepare_bag(args.bag)
+    out = args.out or Path("runs") / f"benchmark_{time.strftime('%Y%m%d_%H%M%S')}"
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise BenchmarkError(f"output folder {out} exists and is not empty; pass another --out")
+    files = ros_param_files(bag, "static", args.params)
+    params = _load(files, args.overrides)
+    fair_params = _load(files, [*args.overrides, *LIDAR_IMU_ONLY])
+    try:
+        n_bag = _scan_count(bag, params)
+    except BagError as exc:
+        raise BenchmarkError(str(exc)) from None
+    if n_bag < 2:
+        raise BenchmarkError(f"{bag} has {n_bag} scan(s) on {params.pointCloudTopic!r}: need at least 2")
+    json_path = args.json or out / "benchmark.json"
+    out.mkdir(parents=True, exist_ok=True)
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    n_scans = min(n_bag, args.scans) if args.scans else n_bag
+    from .run import find_ground_truth
+
+    gt_path = find_ground_truth(bag)
+    reference = None
+    if gt_path is not None:
+        try:
+            reference = read_tum(gt_path)
+        except (EvaluationError, OSError) as exc:
+            print(f"{PROG}: ground truth {gt_path} unreadable ({exc}): no ATE", file=sys.stderr)
+    t_start = time.monotonic()
+    result: dict[str, Any] = {"bag": str(bag), "scans": n_scans,
+                              "ground_truth": str(gt_path) if gt_path else None,
+                              "out": str(out), "environment": _environment()}
+
+    loads = result["environment"]["load_by_part"]
+    # 1. offline stages with the full configuration
+    loads["offline"] = os.getloadavg()[0]
+    print(f"{PROG}: offline stages on {n_scans} scans of {bag} ...", file=sys.stderr, flush=True)
+    full = run_offline(bag, params, max_scans=n_scans, progress=_progress("offline", n_scans))
+    result["offline"] = full.result()
+    stamps, poses = full.trajectory()
+    result["offline"]["accuracy"] = trajectory_error(reference, stamps, poses)
+    result["offline"]["trajectory"] = _save_trajectory(out / "ours_full.tum", stamps, poses)
+    _write(json_path, result)
+
+    # 2. the ROS pipeline
+    if not args.skip_ros:
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        # unless the user chose one, a domain of its own: the replayed bag must not reach a
+        # live system on the default domain 0
+        os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
+        result["ros"] = {}
+        for policy in ROS_POLICIES:
+            loads[f"ros_{policy}"] = os.getloadavg()[0]
+            print(f"{PROG}: ROS pipeline, {policy} policy, lossless (domain "
+                  f"{os.environ['ROS_DOMAIN_ID']}) ...", file=sys.stderr, flush=True)
+            result["ros"][policy] = run_ros(bag, policy, out / f"ros_{policy}",
+                                            extra_files=args.params, overrides=args.overrides)
+            _write(json_path, result)
+
+    # 3. the peer, and ours without GPS and loop closure
+    if not args.skip_peer:
+        methods = [{"key": "ours_full", "label": f"ours: {result['offline']['sensors']}, "
+                                                 f"{params.mappingProcessInterval:g} s",
+                    "time": result["offline"]["stages"].get("per_scan_total"),
+                    "accuracy": result["offline"]["accuracy"]}]
+        print(f"{PROG}: ours with LiDAR + IMU only ...", file=sys.stderr, flush=True)
+        loads["ours_lidar_imu"] = os.getloadavg()[0]
+        fair = run_offline(bag, fair_params, max_scans=n_scans, use_gps=False,
+                           progress=_progress("LiDAR + IMU", n_scans))
+        f_stamps, f_poses = fair.trajectory()
+        fair_result = fair.result()
+        methods.append({"key": "ours_lidar_imu", "label": f"ours: {fair_result['sensors']}, "
+                                                          f"{fair_params.mappingProcessInterval:g} s",
+                        "time": fair_result["stages"].get("per_scan_total"),
+                        "accuracy": trajectory_error(reference, f_stamps, f_poses),
+                        "counts": fair_result["counts"],
+                        "trajectory": _save_trajectory(out / "ours_lidar_imu.tum", f_stamps, f_poses)})
+        notes = ["time per scan: ours = every core call for the scan (front end, mapping cycle, loop "
+                 "detection, IMU since the previous scan); KISS-ICP = register_frame"]
+        settings = PeerSettings(max_range=args.peer_max_range, min_range=params.lidarMinRange,
+                                voxel_size=args.peer_voxel_size, threads=args.peer_threads,
+                                max_points_per_voxel=args.peer_max_points_per_voxel)
+        try:
+            print(f"{PROG}: KISS-ICP on the same scans ...", file=sys.stderr, flush=True)
+            loads["kiss_icp"] = os.getloadavg()[0]
+            peer, k_stamps, k_poses = run_peer(bag, params, settings, max_scans=n_scans,
+                                               progress=_progress("KISS-ICP", n_scans))
+            methods.append({"key": "kiss_icp", "label": f"KISS-ICP: LiDAR only ({settings.describe()})",
+                            "time": peer["stages"].get("register"),
+                            "accuracy": trajectory_error(reference, k_stamps, k_poses),
+                            "details": peer,
+                            "trajectory": _save_trajectory(out / "kiss_icp.tum", k_stamps, k_poses)})
+            notes.append(f"{peer['version']}; its poses are taken at {peer['pose_time']}")
+        except PeerUnavailable as exc:
+            notes.append(f"KISS-ICP skipped: {exc}")
+            print(f"{PROG}: {exc}", file=sys.stderr)
+        result["peer"] = {"methods": methods, "notes": notes}
+        _write(json_path, result)
+
+    result["environment"]["load_end"] = os.getloadavg()[0]
+    result["environment"]["benchmark_peak_rss_mb"] = \
+        resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    result["wall_time_s"] = time.monotonic() - t_start
+    result["targets"] = evaluate_targets(result)
+    result["json"] = str(json_path)
+    _write(json_path, result)
+    return result
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script ``slam_benchmark``; exit 0 when it ran (targets missed or not), 2 on bad
+    input, 130 on Ctrl-C."""
+    try:
+        args = build_arg_parser().parse_args(argv)
+        result = _run(args)
+    except BenchmarkError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except BagError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\n{PROG}: interrupted (the parts that finished are in the JSON file)", file=sys.stderr)
+        return 130
+    print(format_report(result))
+    print(f"\nresults: {result['json']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
