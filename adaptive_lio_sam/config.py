@@ -124,6 +124,9 @@ class ScanToMapParams:
     reject_linear_planes: bool = _p(
         False, "also reject surface neighbourhoods that LIO-SAM's edge test calls a line "
         "(one ring arc of a sparse map: the plane's tilt across it is noise)")
+    reuse_correspondences_within: float = _p(
+        0.02, "m: keep an iteration's lines and planes while scan points moved less than this "
+        "since their nearest-neighbour search (0: search every iteration, as LIO-SAM)")
 
 
 @dataclass
@@ -307,6 +310,9 @@ def _validation_errors(p: Params) -> Iterable[str]:
         if getattr(p, name) < 0:
             yield f"{name} = {getattr(p, name)}: must be >= 0"
     yield from _policy_errors(p.interval_policy)
+    if not (p.scan_to_map.reuse_correspondences_within >= 0):
+        yield (f"scan_to_map.reuse_correspondences_within = "
+               f"{p.scan_to_map.reuse_correspondences_within}: must be >= 0 m")
     if p.scan_to_map.degeneracy_check not in DEGENERACY_CHECKS:
         yield (f"scan_to_map.degeneracy_check = {p.scan_to_map.degeneracy_check!r}: use one of "
                f"{', '.join(DEGENERACY_CHECKS)}")

@@ -97,6 +97,7 @@
     scan_to_map:
       degeneracy_check: first_iteration    # first_iteration (LIO-SAM) | every_iteration
       reject_linear_planes: false          # true: drop one-arc "planes" of a sparse map
+      reuse_correspondences_within: 0.02   # m; 0 = new neighbour search every iteration (LIO-SAM)
 
     # This project's image projection switch (LIO-SAM has none)
     image_projection:

@@ -149,9 +149,9 @@ def _wait_for_mapping_odometry(n: int, timeout: float) -> int:
         rclpy.try_shutdown(context=context)
 
 
-def test_ctrl_c_keeps_the_results(tiny_bag, tmp_path):  # noqa: ANN001
+def test_ctrl_c_keeps_the_results(short_bag, tmp_path):  # noqa: ANN001
     out = tmp_path / "interrupted"
-    proc = subprocess.Popen([sys.executable, "-m", "adaptive_lio_sam.tools.run", str(tiny_bag.path),
+    proc = subprocess.Popen([sys.executable, "-m", "adaptive_lio_sam.tools.run", str(short_bag.path),
                              "--out", str(out), "--quiet", "-p", "mappingProcessInterval:=0.1"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     # real-time replay: interrupt in the middle of the bag, once mapping has produced poses

@@ -66,7 +66,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from adaptive_lio_sam.config import DEGENERACY_CHECKS
-from adaptive_lio_sam.core.geometry import make_pose, pose_to_xyzrpy, rpy_to_rot, so3_exp
+from adaptive_lio_sam.core.geometry import make_pose, pose_to_xyzrpy, rpy_to_rot, so3_exp, so3_log
 from adaptive_lio_sam.core.local_map import LocalMap
 
 if TYPE_CHECKING:
@@ -163,11 +163,16 @@ class RegistrationResult:
 
 @dataclass
 class _Correspondences:
-    """Weighted rows of the linear system for one feature class."""
+    """Weighted rows of the linear system for one feature class, and the map primitives they
+    were made from (scan point ``index``, a point ``anchor`` of the line / plane and its
+    direction / normal ``axis``), so that later iterations can reuse them."""
 
     jacobian: np.ndarray  # (n, 6) s * d(residual)/d(dtheta, dt)
     residual: np.ndarray  # (n,) s * d
     distance: np.ndarray  # (n,) unweighted distance
+    index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    anchor: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    axis: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @classmethod
     def empty(cls) -> "_Correspondences":
@@ -307,6 +312,7 @@ class ScanToMapRegistration:
         convergence_translation_m: float = CONVERGENCE_TRANSLATION_M,
         degeneracy_check: str = "first_iteration",
         reject_linear_planes: bool = False,
+        reuse_correspondences_within: float = 0.0,
     ) -> None:
         """``edge/surf_feature_min_valid_num``: a scan needs more features than these
         (LIO-SAM's edgeFeatureMinValidNum / surfFeatureMinValidNum); ``min_correspondences``:
@@ -339,6 +345,11 @@ class ScanToMapRegistration:
                                     f"{', '.join(DEGENERACY_CHECKS)}")
         self.degeneracy_check = degeneracy_check
         self.reject_linear_planes = bool(reject_linear_planes)
+        if not (reuse_correspondences_within >= 0 and math.isfinite(reuse_correspondences_within)):
+            raise RegistrationError(f"reuse_correspondences_within = {reuse_correspondences_within!r}: "
+                                    "must be a finite distance >= 0 (0: search every iteration)")
+        # 0 is LIO-SAM (a new nearest-neighbour search every iteration)
+        self.reuse_correspondences_within = float(reuse_correspondences_within)
         self.edge_feature_min_valid_num = int(edge_feature_min_valid_num)
         self.surf_feature_min_valid_num = int(surf_feature_min_valid_num)
         self.min_correspondences = int(min_correspondences)
@@ -376,9 +387,21 @@ class ScanToMapRegistration:
         edge_c = surf_c = _Correspondences.empty()
         status = RegistrationStatus.MAX_ITERATIONS
         iterations = 0
+        # How far scan points may have moved since the last nearest-neighbour search for its
+        # lines and planes to be reused: |dt| + |dtheta| * (a far scan point's range)
+        far_range = float(np.percentile(np.linalg.norm(np.concatenate([edges, surfs]), axis=1), 90))
+        rot_q, trans_q = rot, trans
         for iteration in range(self.max_iterations):
-            edge_c = self._edge_correspondences(edges, local_map, rot, trans)
-            surf_c = self._surface_correspondences(surfs, surf_sqrt_range, local_map, rot, trans)
+            moved = np.linalg.norm(trans - trans_q) + \
+                np.linalg.norm(so3_log(rot @ rot_q.T)) * far_range
+            if iteration == 0 or moved > self.reuse_correspondences_within:
+                edge_c = self._edge_correspondences(edges, local_map, rot, trans)
+                surf_c = self._surface_correspondences(surfs, surf_sqrt_range, local_map, rot, trans)
+                rot_q, trans_q = rot, trans
+            else:
+                edge_c = self._line_rows(edges, edge_c.index, edge_c.anchor, edge_c.axis, rot, trans)
+                surf_c = self._plane_rows(surfs, surf_sqrt_range, surf_c.index, surf_c.anchor,
+                                          surf_c.axis, rot, trans)
             n_corr = edge_c.residual.shape[0] + surf_c.residual.shape[0]
             if n_corr < self.min_correspondences:
                 return self._unchanged(
@@ -440,45 +463,62 @@ class ScanToMapRegistration:
 
     @staticmethod
     def _rows(lever: np.ndarray, normal: np.ndarray, weight: np.ndarray, distance: np.ndarray,
-              signed: np.ndarray) -> _Correspondences:
+              signed: np.ndarray, index: np.ndarray, anchor: np.ndarray,
+              axis: np.ndarray) -> _Correspondences:
         """Weighted rows for residual gradients ``normal`` (map frame) at lever arms ``R p``."""
         wn = normal * weight[:, None]
         return _Correspondences(jacobian=np.concatenate([np.cross(lever, wn), wn], axis=1),
-                                residual=weight * signed, distance=distance)
+                                residual=weight * signed, distance=distance, index=index,
+                                anchor=anchor, axis=axis)
+
+    def _line_rows(self, edges: np.ndarray, index: np.ndarray, anchor: np.ndarray,
+                   direction: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> _Correspondences:
+        """Point-to-line rows of scan edges ``index`` against lines (``anchor``, ``direction``)."""
+        lever = edges[index] @ rot.T
+        offset = lever + trans - anchor
+        perp = offset - np.einsum("ni,ni->n", offset, direction)[:, None] * direction
+        distance = np.linalg.norm(perp, axis=1)
+        weight = 1.0 - 0.9 * distance
+        # A point exactly on its line has no gradient direction; it carries no information
+        keep = (weight > MIN_WEIGHT) & (distance > 1e-12)
+        normal = perp[keep] / distance[keep, None]
+        return self._rows(lever[keep], normal, weight[keep], distance[keep], distance[keep],
+                          index[keep], anchor[keep], direction[keep])
+
+    def _plane_rows(self, surfs: np.ndarray, sqrt_range: np.ndarray, index: np.ndarray,
+                    anchor: np.ndarray, normal: np.ndarray, rot: np.ndarray,
+                    trans: np.ndarray) -> _Correspondences:
+        """Point-to-plane rows of scan surface points ``index`` against planes."""
+        lever = surfs[index] @ rot.T
+        signed = np.einsum("ni,ni->n", lever + trans - anchor, normal)
+        weight = 1.0 - 0.9 * np.abs(signed) / sqrt_range[index]
+        keep = weight > MIN_WEIGHT
+        return self._rows(lever[keep], normal[keep], weight[keep], np.abs(signed[keep]),
+                          signed[keep], index[keep], anchor[keep], normal[keep])
 
     def _edge_correspondences(self, edges: np.ndarray, local_map: LocalMap, rot: np.ndarray,
                               trans: np.ndarray) -> _Correspondences:
-        lever = edges @ rot.T
-        query = lever + trans
+        query = edges @ rot.T + trans
         dist, idx = local_map.corner_knn(query, KNN, MAX_NEIGHBOR_DISTANCE)
-        near = dist[:, KNN - 1] < MAX_NEIGHBOR_DISTANCE
-        if not near.any():
+        near = np.flatnonzero(dist[:, KNN - 1] < MAX_NEIGHBOR_DISTANCE)
+        if near.size == 0:
             return _Correspondences.empty()
-        lever, query = lever[near], query[near]
         nbh = _neighbourhoods(local_map.corner_columns, idx[near])
         lam = _sym3_eigenvalues(nbh.cov)
         direction, defined = _sym3_eigenvector(nbh.cov, lam[:, 2])
         # LIO-SAM's line test: the dominant spread is at least 3x the next one
         is_line = (lam[:, 2] > EDGE_EIGEN_RATIO * lam[:, 1]) & defined
-        offset = query - nbh.centroid
-        perp = offset - np.einsum("ni,ni->n", offset, direction)[:, None] * direction
-        distance = np.linalg.norm(perp, axis=1)
-        weight = 1.0 - 0.9 * distance
-        # A point exactly on its line has no gradient direction; it carries no information
-        keep = is_line & (weight > MIN_WEIGHT) & (distance > 1e-12)
-        normal = perp[keep] / distance[keep, None]
-        return self._rows(lever[keep], normal, weight[keep], distance[keep], distance[keep])
+        return self._line_rows(edges, near[is_line], nbh.centroid[is_line], direction[is_line],
+                               rot, trans)
 
     def _surface_correspondences(self, surfs: np.ndarray, sqrt_range: np.ndarray,
                                  local_map: LocalMap, rot: np.ndarray,
                                  trans: np.ndarray) -> _Correspondences:
-        lever = surfs @ rot.T
-        query = lever + trans
+        query = surfs @ rot.T + trans
         dist, idx = local_map.surface_knn(query, KNN, MAX_NEIGHBOR_DISTANCE)
-        near = dist[:, KNN - 1] < MAX_NEIGHBOR_DISTANCE
-        if not near.any():
+        near = np.flatnonzero(dist[:, KNN - 1] < MAX_NEIGHBOR_DISTANCE)
+        if near.size == 0:
             return _Correspondences.empty()
-        lever, query, sqrt_range = lever[near], query[near], sqrt_range[near]
         nbh = _neighbourhoods(local_map.surface_columns, idx[near])
         lam = _sym3_eigenvalues(nbh.cov)
         normal, defined = _sym3_eigenvector(nbh.cov, lam[:, 0])
@@ -488,11 +528,8 @@ class ScanToMapRegistration:
         is_plane = defined & (deviation.max(axis=1) <= PLANE_MAX_DEVIATION)
         if self.reject_linear_planes:
             is_plane &= lam[:, 2] <= EDGE_EIGEN_RATIO * lam[:, 1]
-        signed = np.einsum("ni,ni->n", query - nbh.centroid, normal)
-        weight = 1.0 - 0.9 * np.abs(signed) / sqrt_range
-        keep = is_plane & (weight > MIN_WEIGHT)
-        return self._rows(lever[keep], normal[keep], weight[keep], np.abs(signed[keep]),
-                          signed[keep])
+        return self._plane_rows(surfs, sqrt_range, near[is_plane], nbh.centroid[is_plane],
+                                normal[is_plane], rot, trans)
 
     @staticmethod
     def _unchanged(prediction: np.ndarray, status: RegistrationStatus, reason: str, *,
@@ -515,7 +552,8 @@ def registration_from_params(params: "Params") -> ScanToMapRegistration:
         edge_feature_min_valid_num=params.edgeFeatureMinValidNum,
         surf_feature_min_valid_num=params.surfFeatureMinValidNum,
         degeneracy_check=params.scan_to_map.degeneracy_check,
-        reject_linear_planes=params.scan_to_map.reject_linear_planes)
+        reject_linear_planes=params.scan_to_map.reject_linear_planes,
+        reuse_correspondences_within=params.scan_to_map.reuse_correspondences_within)
 
 
 # ----------------------------------------------------------------------------------------------

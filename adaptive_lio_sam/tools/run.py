@@ -220,12 +220,16 @@ def run_pipeline(cfg: RunConfig, params: Params) -> int:
         interrupted = True
         print("\nslam_run: interrupted; stopping the nodes and saving what they have", file=sys.stderr)
     finally:
+        # the nodes are saving: a second Ctrl-C must not cut that short (their stop has timeouts)
+        previous = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
         children.stop(["bag_player"], timeout=10)
         children.stop([n for n in PIPELINE_NODES if n != "map_optimization"], timeout=20)
         monitor.stop_sampling()
         children.stop(["map_optimization"], timeout=120)
         monitor.shutdown()
         children.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     wall = time.monotonic() - t_start
     metrics = build_metrics(out, params=params, bag=cfg.bag, monitor=monitor,
                             ground_truth=find_ground_truth(cfg.bag), wall_seconds=wall,
@@ -294,8 +298,15 @@ def build_arg_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _interrupt(signum, frame) -> None:  # noqa: ANN001
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_arg_parser().parse_args(argv)
+    # SIGTERM (a supervisor, `timeout`) stops a run like Ctrl-C: nodes save, metrics are written
+    signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGINT, _interrupt)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     if not args.bag.exists():
         return _die(f"bag {args.bag} does not exist")

@@ -13,6 +13,7 @@ import psutil  # noqa: E402
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from ..config import Params  # noqa: E402
@@ -38,7 +39,9 @@ class RunMonitor:
         self._t0 = time.monotonic()
         self.missing_endpoints: list[str] = []
         self._context = rclpy.Context()
-        rclpy.init(context=self._context)
+        # slam_run handles Ctrl-C / SIGTERM itself (stop the nodes, keep their results): rclpy's
+        # handlers would only shut this context down, silently
+        rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("slam_monitor", context=self._context)
         qos = QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(DiagnosticArray, SCAN_STATUS, self._on_status, QOS_SCAN_STATUS)

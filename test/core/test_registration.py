@@ -102,6 +102,40 @@ def test_recovers_pose_with_scan_noise(seed):
         assert t_err < 0.02 and r_err < 0.1, (t_err, r_err, res.reason)
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_reusing_correspondences_gives_the_same_pose_with_fewer_searches(seed, monkeypatch):
+    # Reused lines and planes are only valid while the scan points stay near where they were
+    # searched: with a 2 cm bound the neighbour sets a new search would find are the same, so
+    # the estimate must match LIO-SAM's search-every-iteration scheme (to well below the noise)
+    case = town(seed, noise=0.02, map_noise=0.0)
+    start = perturb_pose(case.truth, 0.3, 2.0, np.random.default_rng(300 + seed))
+    searches = {"n": 0}
+    original = LocalMap.surface_knn
+
+    def counted(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        searches["n"] += 1
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(LocalMap, "surface_knn", counted)
+    results = {}
+    for reuse in (0.0, 0.02):
+        searches["n"] = 0
+        # tolerances so tight that it iterates on well past the few iterations that move the
+        # pose by centimetres: those later iterations are where reuse saves the searches
+        res = ScanToMapRegistration(reuse_correspondences_within=reuse, max_iterations=15,
+                                    convergence_rotation_deg=1e-9,
+                                    convergence_translation_m=1e-12).register(
+            case.edges, case.surfaces, case.local_map, start)
+        assert res.optimized, res.reason
+        results[reuse] = (res, searches["n"])
+    (every, n_every), (reused, n_reused) = results[0.0], results[0.02]
+    t_diff, r_diff = pose_error(reused.pose, every.pose)
+    assert t_diff < 0.002 and r_diff < 0.01, (t_diff, r_diff)
+    assert n_every >= 10 and n_reused <= 6, (n_reused, n_every)
+    with pytest.raises(RegistrationError, match="reuse_correspondences_within"):
+        ScanToMapRegistration(reuse_correspondences_within=-1.0)
+
+
 def test_noisy_map_bias_stays_small():
     # 1 cm range noise on the keyframes of the map too. LIO-SAM's plane test accepts 5
     # neighbours lying on one ring arc of the sparse map ground (all within 0.2 m of any plane
