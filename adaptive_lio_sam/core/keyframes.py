@@ -15,7 +15,7 @@ from pykdtree.kdtree import KDTree
 from .geometry import pose_inverse, rot_to_rpy, transform_points
 from .voxel import voxel_downsample
 
-__all__ = ["KeyframeStore", "keyframe_needed", "surrounding_keyframes"]
+__all__ = ["KeyframeStore", "keyframe_needed", "merge_clouds", "surrounding_keyframes"]
 
 
 def keyframe_needed(last_keyframe_pose: np.ndarray | None, pose: np.ndarray, *,
@@ -101,15 +101,25 @@ class KeyframeStore:
     def assemble(self, indices: np.ndarray, corner_leaf: float, surf_leaf: float
                  ) -> tuple[np.ndarray, np.ndarray]:
         """Map-frame corner and surface points of ``indices``, voxel-downsampled."""
-        if len(indices) == 0:
-            return np.zeros((0, 3)), np.zeros((0, 3))
-        parts = [self.map_clouds(int(i)) for i in indices]
-        corner = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, 3))
-        surf = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, 3))
-        return voxel_downsample(corner, corner_leaf), voxel_downsample(surf, surf_leaf)
+        return merge_clouds(self.gather(indices), corner_leaf, surf_leaf)
+
+    def gather(self, indices: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The map-frame (corner, surface) clouds of ``indices``: a snapshot that another thread
+        may merge while this store goes on changing (the arrays are never modified)."""
+        return [self.map_clouds(int(i)) for i in indices]
 
     def cloud_bytes(self) -> int:
         return sum(c.corner.nbytes + c.surf.nbytes for c in self._clouds)
+
+
+def merge_clouds(parts: list[tuple[np.ndarray, np.ndarray]], corner_leaf: float,
+                 surf_leaf: float) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenated corner and surface clouds, voxel-downsampled (LIO-SAM's local map)."""
+    if not parts:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    corner = np.concatenate([p[0] for p in parts])
+    surf = np.concatenate([p[1] for p in parts])
+    return voxel_downsample(corner, corner_leaf), voxel_downsample(surf, surf_leaf)
 
 
 def surrounding_keyframes(positions: np.ndarray, stamps: np.ndarray, now: float, *,

@@ -9,17 +9,17 @@ variances are that fitness, as in LIO-SAM.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
-from pykdtree.kdtree import KDTree
 
 from .geometry import pose_inverse
 from .keyframes import KeyframeStore
 from .voxel import voxel_downsample
 
-__all__ = ["LoopClosure", "LoopConstraint", "loop_closure_from_params"]
+__all__ = ["LoopClosure", "LoopConstraint", "LoopJob", "loop_closure_from_params"]
 
 
 @dataclass
@@ -76,35 +76,54 @@ class LoopClosure:
         pts = np.concatenate(parts) if parts else np.zeros((0, 3))
         return voxel_downsample(pts, self.leaf_size)
 
-    def detect(self, store: KeyframeStore) -> LoopConstraint | None:
-        """One detection attempt for the newest keyframe; None when there is no accepted loop."""
+    def prepare(self, store: KeyframeStore) -> "LoopJob | None":
+        """The newest keyframe's loop candidate with the clouds to match (a snapshot another
+        thread may work on while the store changes); None when there is no candidate."""
         pair = self.candidate(store)
         if pair is None:
             return None
         cur, pre = pair
+        return LoopJob(cur, pre, self._submap(store, cur, 0), self._submap(store, pre, self.search_num),
+                       store.poses[cur].copy(), store.poses[pre].copy())
+
+    def run(self, job: "LoopJob") -> LoopConstraint | None:
+        """ICP of the job's clouds and LIO-SAM's fitness gate."""
         self.n_attempts += 1
-        source = self._submap(store, cur, 0)
-        target = self._submap(store, pre, self.search_num)
-        if source.shape[0] < 300 or target.shape[0] < 1000:
+        if job.source.shape[0] < 300 or job.target.shape[0] < 1000:
             self.n_rejected += 1
             return None
         result = o3d.pipelines.registration.registration_icp(
-            _o3d_cloud(source), _o3d_cloud(target), 2.0 * self.search_radius, np.eye(4),
+            _o3d_cloud(job.source), _o3d_cloud(job.target), 2.0 * self.search_radius, np.eye(4),
             o3d.pipelines.registration.TransformationEstimationPointToPoint(),
             o3d.pipelines.registration.ICPConvergenceCriteria(
                 relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=self.max_icp_iterations))
-        correction = np.asarray(result.transformation)
-        moved = source @ correction[:3, :3].T + correction[:3, 3]
-        dist, _ = KDTree(target.astype(np.float64)).query(moved, k=1)
-        fitness = float(np.mean(dist ** 2))
+        # PCL's getFitnessScore: mean squared distance to the nearest target point of the
+        # source points within the correspondence distance, after the final transformation;
+        # open3d evaluates inlier_rmse on exactly those after its last update
+        fitness = float(result.inlier_rmse) ** 2 if len(result.correspondence_set) else math.inf
         self.last_fitness = fitness
         if not np.isfinite(fitness) or fitness > self.fitness_threshold:
             self.n_rejected += 1
             return None
-        t_cur_corrected = correction @ store.poses[cur]
-        rel = pose_inverse(t_cur_corrected) @ store.poses[pre]
-        self.closed[cur] = pre
-        return LoopConstraint(cur, pre, rel, fitness, correction)
+        correction = np.asarray(result.transformation)
+        rel = pose_inverse(correction @ job.pose_from) @ job.pose_to
+        self.closed[job.index_from] = job.index_to
+        return LoopConstraint(job.index_from, job.index_to, rel, fitness, correction)
+
+    def detect(self, store: KeyframeStore) -> LoopConstraint | None:
+        """One detection attempt for the newest keyframe; None when there is no accepted loop."""
+        job = self.prepare(store)
+        return None if job is None else self.run(job)
+
+
+@dataclass
+class LoopJob:
+    index_from: int
+    index_to: int
+    source: np.ndarray      # the newer keyframe's cloud, map frame, downsampled
+    target: np.ndarray      # the older keyframe's neighbourhood, map frame, downsampled
+    pose_from: np.ndarray
+    pose_to: np.ndarray
 
 
 def loop_closure_from_params(params) -> LoopClosure:  # noqa: ANN001 - config.Params

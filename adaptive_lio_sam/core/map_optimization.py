@@ -9,6 +9,7 @@ factors, pose correction. ``detect_loop`` is LIO-SAM's loop-closure thread body,
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -16,7 +17,7 @@ import numpy as np
 from .cloud_info import ScanMeta
 from .geometry import pose_from_xyzrpy, pose_inverse, pose_to_xyzrpy
 from .gps import GpsFactorSource, GpsMeasurement, gps_source_from_params
-from .keyframes import KeyframeStore, keyframe_needed, surrounding_keyframes
+from .keyframes import KeyframeStore, keyframe_needed, merge_clouds, surrounding_keyframes
 from .loop_closure import LoopClosure, LoopConstraint, loop_closure_from_params
 from .pose_graph import PoseGraph, covariance_gtsam_to_ros
 from .voxel import voxel_downsample
@@ -95,6 +96,7 @@ class CycleResult:
     covariance_ros: np.ndarray | None = None  # 6x6 (x, y, z, roll, pitch, yaw) after a keyframe
     gps_factor: GpsMeasurement | None = None
     loop_factors: int = 0
+    loops: list = field(default_factory=list)  # the LoopConstraints added with this keyframe
     poses_corrected: bool = False
     local_map_rebuilt: bool = False
     n_corner: int = 0
@@ -129,10 +131,16 @@ class MapOptimizer:
         self._incremental: np.ndarray | None = None   # LIO-SAM's increOdomAffine
         self._local_map: LocalMap | None = None
         self._local_map_key: tuple | None = None
+        self._prepared: tuple | None = None           # (selection key, Future[LocalMap])
+        self._builder: ThreadPoolExecutor | None = None
+        self._loop_future = None                      # Future[LoopConstraint | None]
+        self._loop_worker: ThreadPoolExecutor | None = None
         self._pending_loops: list[LoopConstraint] = []
         # every mapped scan: (stamp, keyframe it hangs from, pose relative to that keyframe)
         self._scan_log: list[tuple[float, int, np.ndarray]] = []
         self.n_cycles = 0
+        self.n_local_maps_prepared = 0   # rebuilds done in the background after a keyframe
+        self.n_local_maps_built = 0      # rebuilds done in the cycle itself
         self.n_degenerate = 0
         self.n_not_enough_features = 0
 
@@ -162,7 +170,7 @@ class MapOptimizer:
             status, pose = "first_scan", guess
         else:
             t1 = time.perf_counter()
-            rebuilt = self._update_local_map(stamp)
+            rebuilt = self._update_local_map()
             timings["local_map"] = (time.perf_counter() - t1) * 1e3
             t1 = time.perf_counter()
             res = self.registration.register(corner, surf, self._local_map, guess)
@@ -209,19 +217,50 @@ class MapOptimizer:
     def _roll_pitch(meta: ScanMeta) -> tuple[float, float] | None:
         return (meta.imu_roll_init, meta.imu_pitch_init) if meta.imu_available else None
 
-    def _update_local_map(self, stamp: float) -> bool:
-        idx = surrounding_keyframes(self.keyframes.positions, self.keyframes.stamps, stamp,
+    def _local_map_selection(self) -> tuple[tuple, np.ndarray]:
+        # LIO-SAM counts "the last 10 s" from the current scan; from the newest keyframe here,
+        # so that the selection changes only when a keyframe is added and the next local map
+        # can be prepared right then (a keyframe stays at most one keyframe interval longer)
+        stamps = self.keyframes.stamps
+        idx = surrounding_keyframes(self.keyframes.positions, stamps, float(stamps[-1]),
                                     search_radius=self.search_radius, density=self.keyframe_density)
-        key = (self.keyframes.version, tuple(idx.tolist()))
+        return (self.keyframes.version, tuple(idx.tolist())), idx
+
+    def _build_local_map(self, parts: list) -> LocalMap:
+        return LocalMap(*merge_clouds(parts, self.corner_leaf, self.surf_leaf))
+
+    def _update_local_map(self) -> bool:
+        """The local map: kept while the selected keyframes and their poses are unchanged;
+        otherwise the one prepared in the background after the last keyframe when it has
+        exactly this selection, else built now."""
+        key, idx = self._local_map_selection()
         if key == self._local_map_key and self._local_map is not None:
             return False
-        corner_map, surf_map = self.keyframes.assemble(idx, self.corner_leaf, self.surf_leaf)
-        self._local_map = LocalMap(corner_map, surf_map)
+        prepared, self._prepared = self._prepared, None
+        if prepared is not None and prepared[0] == key:
+            self._local_map = prepared[1].result()
+            self.n_local_maps_prepared += 1
+        else:
+            self._local_map = self._build_local_map(self.keyframes.gather(idx))
+            self.n_local_maps_built += 1
         self._local_map_key = key
         return True
 
+    def _prepare_local_map(self) -> None:
+        """Start building the next cycle's local map in a worker thread right after a keyframe:
+        merging and the KD-trees (most of a rebuild) release the GIL, so the build overlaps the
+        time until the next scan. The next cycle uses it only if its own selection is the same,
+        so results do not depend on the thread's timing."""
+        key, idx = self._local_map_selection()
+        if key == self._local_map_key:
+            return
+        if self._builder is None:
+            self._builder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="local_map")
+        self._prepared = (key, self._builder.submit(self._build_local_map, self.keyframes.gather(idx)))
+
     def _add_keyframe(self, stamp: float, pose: np.ndarray, corner: np.ndarray, surf: np.ndarray,
                       result: CycleResult) -> None:
+        self._collect_loop()
         prev = self.keyframes.poses[-1] if len(self.keyframes) else None
         index = self.graph.add_keyframe(pose, prev)
         correction = False
@@ -238,6 +277,7 @@ class MapOptimizer:
             self.graph.add_loop(lc.index_from, lc.index_to, lc.relative_pose,
                                 np.full(6, max(lc.fitness, 1e-6)))
             result.loop_factors += 1
+            result.loops.append(lc)
             correction = True
         self._pending_loops.clear()
         poses = self.graph.optimize(extra_updates=5 if correction else 0)
@@ -249,17 +289,35 @@ class MapOptimizer:
         self._pose = poses[-1].copy()
         result.keyframe_index = index
         result.covariance_ros = covariance_gtsam_to_ros(self.graph.marginal_covariance(index), self._pose)
+        self._prepare_local_map()
 
     # ------------------------------------------------------------------ loop closure
-    def detect_loop(self) -> LoopConstraint | None:
-        """Try to close a loop at the newest keyframe; an accepted loop is added to the graph with
-        the next keyframe (as LIO-SAM does)."""
-        if self.loop is None:
-            return None
-        lc = self.loop.detect(self.keyframes)
-        if lc is not None:
-            self._pending_loops.append(lc)
-        return lc
+    def detect_loop(self) -> None:
+        """Start a loop-closure attempt for the newest keyframe (LIO-SAM's loop thread) in a
+        worker thread: ICP runs while mapping goes on. Its loop, if accepted, is added with the
+        next keyframe, which waits for the attempt to finish, so that results do not depend
+        on the thread's timing."""
+        if self.loop is None or self._loop_future is not None:
+            return
+        job = self.loop.prepare(self.keyframes)
+        if job is None:
+            return
+        if self._loop_worker is None:
+            self._loop_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="loop_closure")
+        self._loop_future = self._loop_worker.submit(self.loop.run, job)
+
+    def _collect_loop(self) -> None:
+        if self._loop_future is not None:
+            lc = self._loop_future.result()
+            self._loop_future = None
+            if lc is not None:
+                self._pending_loops.append(lc)
+
+    def close(self) -> None:
+        """Wait for background work (a loop attempt, a local map) and stop the threads."""
+        for pool in (self._loop_worker, self._builder):
+            if pool is not None:
+                pool.shutdown(wait=True)
 
     # ------------------------------------------------------------------ outputs
     @property

@@ -163,6 +163,9 @@ class MapOptimizationNode(Node):
         cpu_s = time.thread_time() - cpu0
         loop_ms = self._maybe_detect_loop(ci.stamp)
         self._scans["processed"] += 1
+        for lc in res.loops:
+            self.get_logger().info(
+                f"loop closure: keyframe {lc.index_from} -> {lc.index_to}, fitness {lc.fitness:.3f}")
         self._record_cycle(ci.stamp, res, wall_ms, cpu_s, loop_ms)
         self._publish_cycle(ci, res, cpu_s)
         self.status.report(ci.stamp_ns, "processed", terminal=True,
@@ -188,10 +191,7 @@ class MapOptimizationNode(Node):
         self._last_loop_attempt = stamp
         t0 = time.perf_counter()
         with self._lock:
-            lc = self.core.detect_loop()
-        if lc is not None:
-            self.get_logger().info(
-                f"loop closure: keyframe {lc.index_from} -> {lc.index_to}, fitness {lc.fitness:.3f}")
+            self.core.detect_loop()
         return (time.perf_counter() - t0) * 1e3
 
     def _record_cycle(self, stamp: float, res: CycleResult, wall_ms: float, cpu_s: float,
@@ -274,6 +274,8 @@ class MapOptimizationNode(Node):
                 "gps_factors": self.core.graph.n_gps_factors,
                 "loop_factors": self.core.graph.n_loop_factors,
                 "loop_attempts": self.core.loop.n_attempts if self.core.loop else 0,
+                "local_maps_prepared": self.core.n_local_maps_prepared,
+                "local_maps_built_in_cycle": self.core.n_local_maps_built,
                 "gps_datum_lla": datum, "keyframe_cloud_mb": self.core.keyframes.cloud_bytes() / 1e6,
             }
         written = []
@@ -327,6 +329,7 @@ class MapOptimizationNode(Node):
             self._stop = True
             self._wake.notify()
         self._worker.join(timeout=30.0)
+        self.core.close()
         s = self._scans
         print(f"[map_optimization] scans received {s['received']}, processed {s['processed']}, "
               f"skipped {s['skipped']}, dropped {s['dropped']}; keyframes {len(self.core.keyframes)}",

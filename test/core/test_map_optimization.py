@@ -188,3 +188,28 @@ def test_too_few_features_keeps_the_prediction_and_says_so():
     assert res.registration_status == "too_few_features"
     assert np.allclose(res.pose, np.eye(4))   # the prediction (previous pose, no IMU) is kept
     assert opt.n_not_enough_features == 1
+
+
+def test_loop_closure_on_return_adds_a_loop_factor():
+    # the circle returns to its start after 2 pi / 0.2 = 31.4 s, past LIO-SAM's 30 s age limit
+    p = Params()
+    opt = map_optimizer_from_params(p)
+    rng = np.random.default_rng(5)
+    loops = []
+    for k in range(340):
+        t = 0.1 * k
+        pose = true_pose(t)
+        surf_w, edge_w = scene_points(pose[:3, 3], rng)
+        inv = pose_inverse(pose)
+        res = opt.process(t, transform_points(inv, edge_w), transform_points(inv, surf_w), ScanMeta())
+        loops += res.loops
+        if k % 10 == 0:
+            opt.detect_loop()   # 1 Hz, as the node does
+    opt.close()
+    assert loops, "returning to the start within 15 m after 30 s must close a loop"
+    lc = loops[0]
+    stamps = opt.keyframes.stamps
+    assert stamps[lc.index_from] - stamps[lc.index_to] > p.historyKeyframeSearchTimeDiff
+    # an accepted loop is a good fit (mean squared distance below the 0.3 m^2 gate by far)
+    assert lc.fitness < 0.05
+    assert opt.graph.n_loop_factors == len(loops)
