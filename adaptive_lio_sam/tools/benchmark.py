@@ -74,6 +74,7 @@ from ..core.projection import (
     scan_from_points,
 )
 from .kiss_icp_peer import KissIcpPeer, PeerSettings, PeerUnavailable, peer_pose_time
+from .run import add_parameter_arguments
 
 __all__ = [
     "BenchmarkError",
@@ -757,10 +758,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", type=Path, help="folder for the runs, trajectories and JSON "
                     "(default runs/benchmark_<time>; must be empty or new)")
     ap.add_argument("--json", type=Path, help="results file (default benchmark.json in --out)")
-    ap.add_argument("--params", action="append", type=Path, default=[],
-                    help="parameter YAML layered on top of params.yaml and the policy (repeatable)")
-    ap.add_argument("-p", dest="overrides", action="append", default=[], metavar="NAME:=VALUE",
-                    help="parameter override for every part (repeatable)")
+    add_parameter_arguments(ap, params_help='parameter YAML layered on top of params.yaml and the policy (repeatable)',
+                            override_help='parameter override for every part (repeatable)')
     ap.add_argument("--peer-voxel-size", type=_positive_float,
                     help="KISS-ICP voxel size, m (default: its rule, max range / 100)")
     ap.add_argument("--peer-max-range", type=_positive_float, default=100.0,

@@ -37,6 +37,7 @@ from ..config import ConfigError, Params, default_config_dir, flatten_params, lo
     params_from_flat, parse_override, read_param_yaml
 from .report import CONTEXT_FILE, RUN_STATUS_FILE, ReportError, bag_end_stamp, build_report, \
     diagnose, load_run, machine_info, run_label
+from .run import add_parameter_arguments
 
 __all__ = ["main", "evaluate", "EvaluateError", "RunSpec", "parse_policies", "parse_sweep",
            "plan_runs", "DEFAULT_POLICIES", "DEFAULT_SWEEP"]
@@ -429,10 +430,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
         prog=PROG, description="Reproduce the thesis' evaluation (tables 4.2 / 4.3, figures "
         "4.2-4.11) on a bag: one full pipeline run per configuration, then a report.")
     ap.add_argument("bag", type=Path, help="rosbag2 folder (mcap or sqlite3) or ROS 1 .bag file")
-    ap.add_argument("--params", action="append", type=Path, default=[],
-                    help="parameter YAML (repeatable, later files win; default config/params.yaml)")
-    ap.add_argument("-p", dest="overrides", action="append", default=[], metavar="NAME:=VALUE",
-                    help="parameter override for every run (repeatable)")
+    add_parameter_arguments(ap, params_help='parameter YAML (repeatable, later files win; default config/params.yaml)',
+                            override_help='parameter override for every run (repeatable)')
     ap.add_argument("--policies", default=DEFAULT_POLICIES,
                     help=f"configurations compared in table 4.3 (default {DEFAULT_POLICIES})")
     ap.add_argument("--sweep", default=DEFAULT_SWEEP,

@@ -279,14 +279,21 @@ def _default_out(bag: Path, params: Params) -> Path:
     return Path("runs") / f"{stamp}_{name}_{policy}"
 
 
+def add_parameter_arguments(ap: argparse.ArgumentParser, *, params_help: str,
+                            override_help: str) -> None:
+    """``--params YAML`` (repeatable) and ``-p name:=value`` (repeatable), as every tool that
+    runs the pipeline takes them (``args.params``, ``args.overrides``)."""
+    ap.add_argument("--params", action="append", type=Path, default=[], help=params_help)
+    ap.add_argument("-p", dest="overrides", action="append", default=[], metavar="NAME:=VALUE",
+                    help=override_help)
+
+
 def build_arg_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="slam_run", description="Run the adaptive_lio_sam pipeline on a bag and write a run folder.")
     ap.add_argument("bag", type=Path, help="rosbag2 folder (mcap or sqlite3) or ROS 1 .bag file")
-    ap.add_argument("--params", action="append", type=Path, default=[],
-                    help="parameter YAML (repeatable, later files win; default config/params.yaml)")
-    ap.add_argument("-p", dest="overrides", action="append", default=[], metavar="NAME:=VALUE",
-                    help="parameter override (repeatable)")
+    add_parameter_arguments(ap, params_help='parameter YAML (repeatable, later files win; default config/params.yaml)',
+                            override_help='parameter override (repeatable)')
     ap.add_argument("--lossless", action="store_true",
                     help="the player waits for the pipeline: no scan dropped, results independent of load")
     ap.add_argument("--out", type=Path, help="run folder (default runs/<time>_<bag>_<policy>)")
