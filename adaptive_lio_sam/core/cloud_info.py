@@ -63,6 +63,11 @@ class ScanMeta:
     initial_guess_roll: float = 0.0
     initial_guess_pitch: float = 0.0
     initial_guess_yaw: float = 0.0
+    # Roll / pitch from the mean accelerometer over the sweep, for IMUs without orientation
+    # (6-axis): the first pose's attitude when the sensor is near rest
+    gravity_attitude_available: bool = False
+    gravity_roll: float = 0.0
+    gravity_pitch: float = 0.0
     # How the points were deskewed: "imu_rotation", "imu_rotation+odom_translation" or "none"
     deskew: str = "none"
     # Sweep duration covered by the per-point times, s

@@ -16,6 +16,8 @@ rotation, linear for the translation); :func:`deskew_points` applies it to all p
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -276,6 +278,19 @@ class ImuBuffer(_TimeSeries):
         """Times, gyro (K, 3), quaternions (K, 4, NaN rows without orientation) around [t0, t1]."""
         t, v = self.window(t0, t1)
         return t, v[:, 0:3], v[:, 6:10]
+
+    def mean_acc(self, t0: float, t1: float) -> np.ndarray | None:
+        """Mean specific force (3,) of the samples around [t0, t1], None without samples."""
+        t, v = self.window(t0, t1)
+        return v[:, 3:6].mean(axis=0) if t.shape[0] else None
+
+
+def gravity_roll_pitch(specific_force: np.ndarray) -> tuple[float, float]:
+    """Roll and pitch (LIO-SAM's convention, R = Rz Ry Rx) of a sensor at rest whose
+    accelerometer reads ``specific_force`` (the gravity reaction, +g along the world's up axis
+    expressed in the sensor frame: g * (-sin p, cos p sin r, cos p cos r))."""
+    fx, fy, fz = (float(v) for v in specific_force)
+    return math.atan2(fy, fz), math.atan2(-fx, math.hypot(fy, fz))
 
 
 class PoseBuffer(_TimeSeries):

@@ -56,6 +56,10 @@ class InitialGuess:
             pose = pose_from_xyzrpy(0, 0, 0, meta.imu_roll_init, meta.imu_pitch_init, yaw)
             self._last_imu_attitude = pose_from_xyzrpy(0, 0, 0, *meta.imu_rpy)
             return pose
+        if meta.gravity_attitude_available:
+            # a 6-axis IMU: level the map with gravity (IMU preintegration needs a gravity-
+            # aligned frame), heading 0
+            return pose_from_xyzrpy(0, 0, 0, meta.gravity_roll, meta.gravity_pitch, 0.0)
         return np.eye(4)
 
     def predict(self, current: np.ndarray, meta: ScanMeta,

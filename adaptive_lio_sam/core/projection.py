@@ -33,6 +33,7 @@ from .deskew import (
     SweepMotion,
     compute_deskew_info,
     deskew_points,
+    gravity_roll_pitch,
 )
 from .geometry import rot_to_rpy
 from .imu_frame import ImuExtrinsics, get_imu_extrinsics, imu_to_lidar
@@ -72,6 +73,9 @@ _INTENSITY_FIELDS = ("intensity", "reflectivity")
 # A sweep lasts well under a second for every spinning or solid-state lidar LIO-SAM supports:
 # per-point times spanning more than this are misread, not slow.
 _MAX_SWEEP = 1.0
+# m/s^2: how far the mean specific force over a sweep may be from g for its direction to be
+# taken as gravity's (a 6-axis IMU's attitude); 0.3 m/s^2 of acceleration tilts it by ~2 deg
+GRAVITY_ATTITUDE_TOLERANCE = 0.3
 
 
 class CloudFormatError(ValueError):
@@ -540,12 +544,13 @@ class ImageProjectionPipeline:
     def __init__(self, projector: ImageProjector, extrinsics: ImuExtrinsics, *,
                  imu_wait: float = 0.3, wall_wait: float = 2.0, max_imu_gap: float = 0.05,
                  max_pending: int = 20, default_scan_period: float = 0.1,
-                 frame_id: str = "", deskew: bool = True) -> None:
+                 frame_id: str = "", deskew: bool = True, gravity: float = 9.80511) -> None:
         self.projector = projector
         # False only to measure what deskew buys: points stay where the sensor measured them
         self.deskew = deskew
         # IMU odometry this recent (s of sensor time before a scan) counts as a running stream
         self.odom_active_window = 0.5
+        self.gravity = gravity
         self.extrinsics = extrinsics
         self.imu_wait = imu_wait
         self.wall_wait = wall_wait
@@ -702,6 +707,13 @@ class ImageProjectionPipeline:
         if info.imu_rpy is not None:
             meta.imu_available = True
             meta.imu_roll_init, meta.imu_pitch_init, meta.imu_yaw_init = (float(v) for v in info.imu_rpy)
+        else:
+            # a 6-axis IMU: the gravity direction still gives roll and pitch while the specific
+            # force is close to g (near rest; LIO-SAM needs a 9-axis IMU for this)
+            acc = self.imu.mean_acc(scan.stamp + min(t0, 0.0), scan.stamp + max(t1, 0.0))
+            if acc is not None and abs(float(np.linalg.norm(acc)) - self.gravity) < GRAVITY_ATTITUDE_TOLERANCE:
+                meta.gravity_attitude_available = True
+                meta.gravity_roll, meta.gravity_pitch = gravity_roll_pitch(acc)
         if info.initial_guess is not None:
             meta.odom_available = True
             x, y, z = info.initial_guess[:3, 3]
@@ -727,5 +739,5 @@ def get_image_projection_pipeline(params, frame_id: str | None = None) -> ImageP
     """Pipeline configured by LIO-SAM's parameters (frame: ``lidarFrame`` unless given)."""
     return ImageProjectionPipeline(get_image_projector(params), get_imu_extrinsics(params),
                                    frame_id=params.lidarFrame if frame_id is None else frame_id,
-                                   deskew=params.image_projection.deskew)
+                                   deskew=params.image_projection.deskew, gravity=params.imuGravity)
 

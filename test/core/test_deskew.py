@@ -280,3 +280,13 @@ def test_newer_college_raw_points_deskew_onto_the_reference(shared_data, scan):
     # 10 ms piecewise-constant rate, which leaves its p90 near 4 cm.
     assert err.mean() < 0.03 and np.percentile(err, 90) < 0.06
     assert raw_err.mean() > 10 * err.mean() and raw_err.mean() > 0.3
+
+
+def test_gravity_gives_roll_and_pitch_of_a_sensor_at_rest():
+    from adaptive_lio_sam.core.deskew import gravity_roll_pitch
+    from adaptive_lio_sam.core.geometry import rpy_to_rot
+
+    for roll, pitch in ((0.0, 0.0), (0.2, -0.1), (-0.5, 0.4), (1.0, 0.3)):
+        r = rpy_to_rot(roll, pitch, 0.7)          # yaw is not observable from gravity
+        f = r.T @ np.array([0.0, 0.0, 9.81])      # gravity reaction in the sensor frame
+        assert np.allclose(gravity_roll_pitch(f), (roll, pitch), atol=1e-12)

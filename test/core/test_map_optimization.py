@@ -213,3 +213,13 @@ def test_loop_closure_on_return_adds_a_loop_factor():
     # an accepted loop is a good fit (mean squared distance below the 0.3 m^2 gate by far)
     assert lc.fitness < 0.05
     assert opt.graph.n_loop_factors == len(loops)
+
+
+def test_first_pose_of_a_six_axis_imu_is_levelled_by_gravity():
+    from adaptive_lio_sam.core.map_optimization import InitialGuess
+
+    meta = ScanMeta(imu_available=False, gravity_attitude_available=True, gravity_roll=0.1,
+                    gravity_pitch=-0.05)
+    pose = InitialGuess(use_imu_heading=True).first_pose(meta)
+    assert np.allclose(rot_to_rpy(pose[:3, :3]), [0.1, -0.05, 0.0])
+    assert np.allclose(InitialGuess(True).first_pose(ScanMeta()), np.eye(4))

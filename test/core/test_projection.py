@@ -385,3 +385,41 @@ def test_kitti_hdl64_rings_from_elevation_are_64_plausible_rows(shared_data, seq
     agreement = table.max(axis=1).sum() / kept_raw.size
     print(f"KITTI {seq}: {agreement:.3f} of the points are in their laser's row")
     assert agreement > min_agreement
+
+
+def test_six_axis_imu_gets_its_attitude_from_gravity_near_rest():
+    # no orientation from the IMU: roll and pitch come from the mean accelerometer reading
+    from adaptive_lio_sam.core.cloud_layout import VELODYNE_DTYPE
+    from adaptive_lio_sam.core.geometry import rpy_to_rot
+    from adaptive_lio_sam.core.imu_frame import ImuExtrinsics
+    from adaptive_lio_sam.core.projection import ImageProjectionPipeline, ImageProjector
+    from adaptive_lio_sam.core.sensors import ImuSample
+
+    rng = np.random.default_rng(0)
+    roll, pitch = 0.15, -0.08
+    f = rpy_to_rot(roll, pitch, 0.0).T @ np.array([0.0, 0.0, 9.80511])
+    pipe = ImageProjectionPipeline(ImageProjector(16, 1800, downsample_rate=1, min_range=1.0,
+                                                  max_range=100.0, sensor="velodyne"),
+                                   ImuExtrinsics.identity())
+    for k in range(60):  # 200 Hz, accelerometer noise as the park IMU's
+        pipe.add_imu(ImuSample(k * 0.005, f + rng.normal(0, 0.05, 3), np.zeros(3), None))
+    pts = np.zeros(2000, dtype=VELODYNE_DTYPE)
+    az = rng.uniform(-np.pi, np.pi, 2000)
+    pts["x"], pts["y"], pts["z"] = 10 * np.cos(az), 10 * np.sin(az), rng.uniform(-2, 2, 2000)
+    pts["ring"] = rng.integers(0, 16, 2000)
+    pts["time"] = (np.pi - az) / (2 * np.pi) * 0.1
+    out = pipe.add_scan(pts, 0) + pipe.flush()
+    meta = out[0].cloud_info.meta
+    assert not meta.imu_available and meta.gravity_attitude_available
+    # 20 samples of 0.05 m/s^2 noise: the mean's direction is good to ~0.05 deg
+    assert abs(meta.gravity_roll - roll) < 2e-3 and abs(meta.gravity_pitch - pitch) < 2e-3
+    # a specific force far from g (a bump, a lift starting: 1 m/s^2 along gravity) is not
+    # gravity: no attitude rather than a wrong one. (A horizontal acceleration changes the norm
+    # only to second order and cannot be told from a tilt in one sweep, as for any AHRS.)
+    pipe2 = ImageProjectionPipeline(ImageProjector(16, 1800, downsample_rate=1, min_range=1.0,
+                                                   max_range=100.0, sensor="velodyne"),
+                                    ImuExtrinsics.identity())
+    for k in range(60):
+        pipe2.add_imu(ImuSample(k * 0.005, f * (1 + 1.0 / 9.80511), np.zeros(3), None))
+    meta2 = (pipe2.add_scan(pts, 0) + pipe2.flush())[0].cloud_info.meta
+    assert not meta2.gravity_attitude_available
