@@ -130,6 +130,15 @@ class ScanToMapParams:
 
 
 @dataclass
+class ImuPreintegrationParams:
+    """This project's options of IMU preintegration (LIO-SAM has none)."""
+
+    incremental_odometry_rate: float = _p(
+        100.0, "Hz, at most this rate of odometry/imu_incremental (image projection's input; "
+        "0 = every IMU message, as LIO-SAM). odometry/imu stays at the IMU rate")
+
+
+@dataclass
 class ImageProjectionParams:
     """This project's options of image projection (LIO-SAM has none)."""
 
@@ -235,6 +244,7 @@ class Params:
     interval_policy: IntervalPolicyParams = field(default_factory=IntervalPolicyParams)
     scan_to_map: ScanToMapParams = field(default_factory=ScanToMapParams)
     image_projection: ImageProjectionParams = field(default_factory=ImageProjectionParams)
+    imu_preintegration: ImuPreintegrationParams = field(default_factory=ImuPreintegrationParams)
 
     # ----------------------------------------------------------------------------------------
     def validate(self) -> "Params":
@@ -310,6 +320,10 @@ def _validation_errors(p: Params) -> Iterable[str]:
         if getattr(p, name) < 0:
             yield f"{name} = {getattr(p, name)}: must be >= 0"
     yield from _policy_errors(p.interval_policy)
+    rate = p.imu_preintegration.incremental_odometry_rate
+    if not (rate >= 0 and math.isfinite(rate)):
+        yield (f"imu_preintegration.incremental_odometry_rate = {rate}: must be >= 0 Hz "
+               "(0 publishes every IMU message)")
     if not (p.scan_to_map.reuse_correspondences_within >= 0):
         yield (f"scan_to_map.reuse_correspondences_within = "
                f"{p.scan_to_map.reuse_correspondences_within}: must be >= 0 m")

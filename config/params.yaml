@@ -103,6 +103,10 @@
     image_projection:
       deskew: true                         # false only to measure what deskew buys
 
+    # IMU preintegration (this project): odometry/imu_incremental only feeds image projection
+    imu_preintegration:
+      incremental_odometry_rate: 100.0     # Hz at most; 0 = every IMU message (LIO-SAM)
+
     # Interval policy (thesis chapter 3). The policy files in config/policies/ override this.
     interval_policy:
       type: static                         # static | threshold | adaptive | budget

@@ -9,6 +9,8 @@ path of recent fused poses (``lio_sam/imu/path``), and /tf when tf2_ros is insta
 """
 from __future__ import annotations
 
+import math
+
 import sys
 import time
 from collections import deque
@@ -68,6 +70,9 @@ class ImuPreintegrationNode(Node):
         self.create_subscription(Odometry, topics.MAPPING_ODOMETRY_INCREMENTAL, self._on_correction,
                                  QOS_INTERNAL)
         self.create_subscription(Odometry, topics.MAPPING_ODOMETRY, self._on_mapping_odometry, QOS_INTERNAL)
+        rate = p.imu_preintegration.incremental_odometry_rate
+        self._incremental_period = 1.0 / rate if rate > 0 else 0.0
+        self._last_incremental_t = -math.inf
         self.pub_incremental = self.create_publisher(Odometry, topics.imu_incremental_topic(p.odomTopic),
                                                      QOS_IMU_ODOMETRY)
         self.pub_fused = self.create_publisher(Odometry, p.odomTopic, QOS_IMU_ODOMETRY)
@@ -111,7 +116,13 @@ class ImuPreintegrationNode(Node):
     def _publish(self, stamp_ns: int, odom: ImuOdometry) -> None:
         p = self.params
         msg = odometry_msg(stamp_ns, p.odometryFrame, p.lidarFrame, odom.pose, odom.body_twist())
-        self.pub_incremental.publish(msg)
+        # The incremental odometry only feeds image projection (deskew and initial guess, which
+        # interpolate it at a scan's start and end): at most incremental_odometry_rate, because
+        # every message costs its subscriber ~0.5 ms of rclpy overhead
+        period = self._incremental_period
+        if period == 0.0 or odom.t - self._last_incremental_t >= period - 1e-4:
+            self._last_incremental_t = odom.t
+            self.pub_incremental.publish(msg)
         fused = self.fusion.add(odom)
         if fused is None:
             return

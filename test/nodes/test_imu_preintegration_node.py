@@ -47,10 +47,13 @@ LOOP_CORRECTION = make_pose(quat_to_rot(np.array([0.0, 0.0, np.sin(0.2), np.cos(
 class Harness:
     """The node plus a probe playing the IMU driver and map optimization."""
 
-    def __init__(self) -> None:
+    def __init__(self, incremental_rate: float = 0.0) -> None:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        overrides = {"imuGravity": G, "extrinsicTrans": LEVER.tolist()}  # default extrinsicRot
+        self.incremental_rate = incremental_rate
+        # default extrinsicRot; the incremental odometry at every IMU message unless asked
+        overrides = {"imuGravity": G, "extrinsicTrans": LEVER.tolist(),
+                     "imu_preintegration.incremental_odometry_rate": incremental_rate}
         self.node = ImuPreintegrationNode(
             context=self.context,
             parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
@@ -134,10 +137,12 @@ class Harness:
             self.inc_pub.publish(odometry_msg(scan_ns, "odom", "base_link", truth))
             self.spin_until(lambda: self.node.corrections_received == k + 1
                             and self.node.mapping_odometries_received == k + 1)
-        # the outputs of the last IMU messages may still be in transit
+        # the outputs of the last IMU messages may still be in transit (the thinned
+        # incremental odometry need not carry the last stamp)
         self.spin_until(lambda: bool(self.incremental) and bool(self.fused)
-                        and stamp_to_ns(self.incremental[-1].header.stamp) == self.imu_stamps[-1]
-                        and stamp_to_ns(self.fused[-1].header.stamp) == self.imu_stamps[-1])
+                        and stamp_to_ns(self.fused[-1].header.stamp) == self.imu_stamps[-1]
+                        and stamp_to_ns(self.incremental[-1].header.stamp)
+                        >= self.imu_stamps[-1 if self.incremental_rate == 0 else -2])
 
     def close(self) -> None:
         self.executor.shutdown()
@@ -193,6 +198,22 @@ def test_node_publishes_imu_rate_odometry_of_the_known_motion(harness):
     cpu = h.node.cpu_per_imu_message
     print(f"CPU per IMU message: {cpu * 1e6:.0f} us over {h.node.imu_messages} messages")
     assert cpu < 2e-3
+
+
+def test_incremental_odometry_is_thinned_to_its_rate_and_the_fused_one_is_not():
+    h = Harness(incremental_rate=100.0)
+    try:
+        h.connect()
+        h.play(15)
+        inc = np.array([stamp_to_ns(m.header.stamp) for m in h.incremental])
+        fused = [stamp_to_ns(m.header.stamp) for m in h.fused]
+        ready_ns = T0_NS + SCAN_DT_NS + LATENCY_NS
+        assert fused == [s for s in h.imu_stamps if s > ready_ns]      # IMU rate, 200 Hz
+        # 100 Hz from a 200 Hz IMU: every other sample, never closer than 10 ms
+        assert np.diff(inc).min() >= 10_000_000 - 100_000
+        assert abs(len(inc) - len(fused) / 2) <= 2
+    finally:
+        h.close()
 
 
 def test_node_rejects_and_counts_imu_stamps_that_go_backwards(harness):
