@@ -134,7 +134,7 @@ class ImuPreintegrationParams:
     """This project's options of IMU preintegration (LIO-SAM has none)."""
 
     incremental_odometry_rate: float = _p(
-        100.0, "Hz, at most this rate of odometry/imu_incremental (image projection's input; "
+        50.0, "Hz, at most this rate of odometry/imu_incremental (image projection's input; "
         "0 = every IMU message, as LIO-SAM). odometry/imu stays at the IMU rate")
 
 

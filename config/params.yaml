@@ -105,7 +105,7 @@
 
     # IMU preintegration (this project): odometry/imu_incremental only feeds image projection
     imu_preintegration:
-      incremental_odometry_rate: 100.0     # Hz at most; 0 = every IMU message (LIO-SAM)
+      incremental_odometry_rate: 50.0      # Hz at most; 0 = every IMU message (LIO-SAM)
 
     # Interval policy (thesis chapter 3). The policy files in config/policies/ override this.
     interval_policy:

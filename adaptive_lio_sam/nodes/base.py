@@ -55,6 +55,7 @@ QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 from ..topics import SCAN_STATUS as SCAN_STATUS_TOPIC  # noqa: E402
+from .spin import DrainingSpinner  # noqa: E402
 
 # Scan statuses are acknowledgements (the lossless player waits for them): reliable, and
 # transient-local so that a subscriber whose match with a publisher completes a moment after
@@ -157,14 +158,21 @@ def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None,
         return 2
     executor = (executor_factory or _make_executor)()
     executor.add_node(node)
+    # a loop rather than spin(): it exits as soon as the context shuts down, and the draining
+    # spinner costs a third of spin_once's CPU per IMU message (see spin.py)
+    spinner = DrainingSpinner(node, executor)
     try:
-        # spin_once in a loop rather than spin(): measured 27-30 % instead of 40-52 % of a core
-        # for 500 Hz IMU with these wheels, and it exits as soon as the context shuts down
         while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+            try:
+                spinner.spin_once(timeout_sec=0.1)
+            except Exception:
+                if rclpy.ok():
+                    raise
+                break  # the context went down during the wait (Ctrl-C, SIGTERM)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        spinner.close()
         hook = getattr(node, "on_shutdown", None)
         if hook is not None:
             try:

@@ -88,6 +88,9 @@ class ImageProjectionNode(Node):
             self.get_logger().warning(
                 f"IMU odometry at {t:.6f} s rejected (time not increasing or pose not finite)",
                 throttle_duration_sec=5.0)
+            return
+        # a scan may be waiting for exactly this sample (the odometry comes after the IMU)
+        self._publish(self.pipeline.poll(time.monotonic()))
 
     def _on_cloud(self, msg: PointCloud2) -> None:
         stamp_ns = stamp_to_ns(msg.header.stamp)

@@ -117,8 +117,9 @@ class ImuPreintegrationNode(Node):
         p = self.params
         msg = odometry_msg(stamp_ns, p.odometryFrame, p.lidarFrame, odom.pose, odom.body_twist())
         # The incremental odometry only feeds image projection (deskew and initial guess, which
-        # interpolate it at a scan's start and end): at most incremental_odometry_rate, because
-        # every message costs its subscriber ~0.5 ms of rclpy overhead
+        # interpolate it at a scan's start and end: at 50 Hz and 1 m/s^2 the interpolation
+        # error is below 0.1 mm): at most incremental_odometry_rate, because every message costs
+        # CPU in both processes and lies on the path of every scan in lossless replay
         period = self._incremental_period
         if period == 0.0 or odom.t - self._last_incremental_t >= period - 1e-4:
             self._last_incremental_t = odom.t

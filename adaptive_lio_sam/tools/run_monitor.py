@@ -19,6 +19,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from ..config import Params  # noqa: E402
 from ..conversions import stamp_to_ns  # noqa: E402
 from ..nodes.base import QOS_SCAN_STATUS  # noqa: E402
+from ..nodes.spin import DrainingSpinner  # noqa: E402
 from ..topics import POLICY_DIAGNOSTICS, SCAN_STATUS  # noqa: E402
 
 __all__ = ["RunMonitor"]
@@ -48,6 +49,8 @@ class RunMonitor:
         self.node.create_subscription(DiagnosticArray, POLICY_DIAGNOSTICS, self._on_policy, qos)
         self._executor = SingleThreadedExecutor(context=self._context)
         self._executor.add_node(self.node)
+        self._spinner = DrainingSpinner(self.node, self._executor)
+        self._stop_spinning = threading.Event()
         self._spin = threading.Thread(target=self._spin_forever, daemon=True)
         self._sampler = threading.Thread(target=self._sample_forever, daemon=True)
 
@@ -67,11 +70,14 @@ class RunMonitor:
             pass
 
     def _spin_forever(self) -> None:
-        while self._context.ok():
-            try:
-                self._executor.spin_once(timeout_sec=0.1)
-            except Exception:  # noqa: BLE001 - context shutting down
-                return
+        try:
+            while self._context.ok() and not self._stop_spinning.is_set():
+                try:
+                    self._spinner.spin_once(timeout_sec=0.1)
+                except Exception:  # noqa: BLE001 - context shutting down
+                    return
+        finally:
+            self._spinner.close()
 
     def _sample_forever(self) -> None:
         while not self._stop_sampling.wait(self.sample_period):
@@ -92,6 +98,11 @@ class RunMonitor:
 
     def shutdown(self) -> None:
         self._stop_sampling.set()
+        # the spinning thread holds the node's handles while it waits: let it release them
+        # before the node goes, or the process aborts in a handle's destructor at exit
+        self._stop_spinning.set()
+        if self._spin.is_alive():
+            self._spin.join(timeout=5.0)
         try:
             self.node.destroy_node()
         finally:
