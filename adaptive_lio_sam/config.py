@@ -144,6 +144,10 @@ class ImageProjectionParams:
 
     deskew: bool = _p(True, "move every point to the scan's stamp with the IMU (and IMU "
                       "odometry); false only to measure what deskew buys")
+    skip_gated_scans: bool = _p(
+        True, "leave out scans that the mapping gate has announced it will skip "
+        "(lio_sam/mapping/gate_horizon): no deskew, features or transport for them; false = "
+        "every scan goes through the front end, as LIO-SAM")
 
 
 # --------------------------------------------------------------------------------------------

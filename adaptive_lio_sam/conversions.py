@@ -13,7 +13,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
-from sensor_msgs.msg import Imu, NavSatFix, PointCloud2, PointField
+from sensor_msgs.msg import Imu, NavSatFix, PointCloud2, PointField, TimeReference
 from std_msgs.msg import Header
 
 from .core.cloud_info import CLOUD_INFO_DTYPE, META_STATUS_NAME, CloudInfo, ScanMeta
@@ -44,6 +44,8 @@ __all__ = [
     "odometry_msg",
     "odometry_to_pose",
     "pose_covariance_msg",
+    "gate_horizon_msg",
+    "gate_horizon_from_msg",
     "path_msg",
     "msg_to_pose_covariance",
     "diagnostic_array_msg",
@@ -230,6 +232,20 @@ def pose_covariance_msg(stamp_ns: int, frame_id: str, pose: np.ndarray,
     msg.pose.pose = pose_to_msg(pose)
     msg.pose.covariance = [float(v) for v in np.asarray(covariance_ros, dtype=float).reshape(36)]
     return msg
+
+
+def gate_horizon_msg(last_open_ns: int, horizon_ns: int) -> TimeReference:
+    """The mapping gate's announcement (topics.MAPPING_GATE_HORIZON): header.stamp = the scan
+    that last opened the gate, time_ref = the stamp before which it will skip (0 = none)."""
+    msg = TimeReference()
+    msg.header.stamp = ns_to_stamp(last_open_ns)
+    msg.time_ref = ns_to_stamp(max(0, horizon_ns))
+    msg.source = "mapping_gate"
+    return msg
+
+
+def gate_horizon_from_msg(msg: TimeReference) -> tuple[int, int]:
+    return stamp_to_ns(msg.header.stamp), stamp_to_ns(msg.time_ref)
 
 
 def path_msg(stamp_ns: int, frame_id: str, stamps_ns: Sequence[int], poses: np.ndarray) -> Path:

@@ -10,7 +10,7 @@ __all__ = [
     "DESKEW_CLOUD_INFO", "FEATURE_CLOUD_INFO", "META_SUFFIX", "FEATURE_CORNER", "FEATURE_SURFACE",
     "MAPPING_ODOMETRY", "MAPPING_ODOMETRY_INCREMENTAL", "MAPPING_PATH", "MAPPING_CLOUD_REGISTERED",
     "MAPPING_MAP_LOCAL", "MAPPING_MAP_GLOBAL", "MAPPING_KEYFRAMES", "MAPPING_POSE_COVARIANCE",
-    "MAPPING_CYCLE_COST", "MAPPING_SAVE_MAP", "POLICY_INTERVAL", "POLICY_DIAGNOSTICS",
+    "MAPPING_CYCLE_COST", "MAPPING_GATE_HORIZON", "MAPPING_SAVE_MAP", "POLICY_INTERVAL", "POLICY_DIAGNOSTICS",
     "SCAN_STATUS", "IMU_PATH", "imu_incremental_topic",
 ]
 
@@ -35,6 +35,10 @@ MAPPING_KEYFRAMES = "lio_sam/mapping/trajectory"
 MAPPING_POSE_COVARIANCE = "lio_sam/mapping/pose_covariance"
 # std_msgs/Float64: CPU seconds of the last mapping cycle (the budget policy reads it)
 MAPPING_CYCLE_COST = "lio_sam/mapping/cycle_cost"
+# sensor_msgs/TimeReference: header.stamp = the scan that last opened the mapping gate,
+# time_ref = the stamp before which the gate will skip scans (0 = skip nothing); image
+# projection drops the work on those scans (core.mapping_gate.GateHorizon)
+MAPPING_GATE_HORIZON = "lio_sam/mapping/gate_horizon"
 MAPPING_SAVE_MAP = "lio_sam/save_map"
 
 # std_msgs/Float64: the mapping interval to use, s

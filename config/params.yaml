@@ -102,6 +102,7 @@
     # This project's image projection switch (LIO-SAM has none)
     image_projection:
       deskew: true                         # false only to measure what deskew buys
+      skip_gated_scans: true               # no front-end work on scans the mapping gate skips
 
     # IMU preintegration (this project): odometry/imu_incremental only feeds image projection
     imu_preintegration:

@@ -45,6 +45,9 @@ def runs(short_bag, tmp_path_factory):  # noqa: ANN001, ANN201
         "static_2.0": ["-p", "mappingProcessInterval:=2.0"],
         "threshold": ["-p", "interval_policy.type:=threshold"],
         "adaptive": ["-p", "interval_policy.type:=adaptive"],
+        # every scan through the front end, as LIO-SAM: must map the same scans the same way
+        "adaptive_front_end_all": ["-p", "interval_policy.type:=adaptive",
+                                   "-p", "image_projection.skip_gated_scans:=false"],
     }
     out = {}
     for name, args in configs.items():
@@ -72,6 +75,31 @@ def test_interval_scales_the_mapping_cycles(runs):  # noqa: ANN001
     # the covariance-driven policies land in between
     for name in ("threshold", "adaptive"):
         assert n["static_2.0"] < n[name] < n["static_0.1"], (name, n)
+
+
+def _cycle_poses(run_dir: Path) -> dict[float, np.ndarray]:
+    rows = [json.loads(line) for line in (run_dir / "mapping_cycles.jsonl").read_text().splitlines()]
+    return {round(r["stamp"], 3): np.array([r["x"], r["y"], r["z"]]) for r in rows}
+
+
+def test_front_end_skips_only_what_the_gate_would_skip(runs):  # noqa: ANN001
+    """The mapping gate announces its horizon; image projection leaves out the scans before it.
+    The gate must see the same scans either way: same cycles, same trajectory (lossless runs
+    of one configuration agree to about a centimetre, scheduling differs in the last digits)."""
+    skip_dir, skip = runs["adaptive"]
+    all_dir, every = runs["adaptive_front_end_all"]
+    assert skip["scans_skipped"] > 0
+    projection = json.loads((skip_dir / "image_projection_summary.json").read_text())
+    # the gate announces nothing until a cycle's covariance has been answered by the policy,
+    # so a few skipped scans still reach map optimization; most must stop at the front end
+    assert projection["skipped_by_gate"] >= 0.5 * skip["scans_skipped"], projection
+    assert json.loads((all_dir / "image_projection_summary.json").read_text())["skipped_by_gate"] == 0
+    a, b = _cycle_poses(skip_dir), _cycle_poses(all_dir)
+    common = set(a) & set(b)
+    assert len(common) >= 0.9 * max(len(a), len(b)), (sorted(a), sorted(b))
+    worst = max(float(np.linalg.norm(a[t] - b[t])) for t in common)
+    assert worst < 0.03, worst
+    assert abs(skip["ate_rmse_m"] - every["ate_rmse_m"]) < 0.01
 
 
 def test_static_01_tracks_the_ground_truth(runs):  # noqa: ANN001

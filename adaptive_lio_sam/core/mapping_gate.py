@@ -6,7 +6,7 @@ value); the gate never computes a policy.
 """
 from __future__ import annotations
 
-__all__ = ["MappingGate"]
+__all__ = ["MappingGate", "GateHorizon", "gate_will_skip"]
 
 
 class MappingGate:
@@ -19,9 +19,13 @@ class MappingGate:
             raise ValueError(f"the mapping interval must be > 0 s, got {initial_interval}")
         self.interval = float(initial_interval)
         self.tolerance = float(tolerance)
-        self._last_ns: int | None = None
+        self._last_ns: int | None = None   # stamp of the last scan that opened the gate
         self.n_open = 0
         self.n_closed = 0
+
+    @property
+    def last_open_ns(self) -> int | None:
+        return self._last_ns
 
     def set_interval(self, interval: float) -> bool:
         """Apply an interval from the policy; rejects non-positive or non-finite values."""
@@ -43,3 +47,52 @@ class MappingGate:
         self._last_ns = stamp_ns
         self.n_open += 1
         return True
+
+
+# A scan this close to the gate's boundary is left to the gate itself: the horizon is computed in
+# integer nanoseconds, the gate compares float seconds.
+_HORIZON_MARGIN_NS = 1_000_000
+
+
+class GateHorizon:
+    """Tells the front end which scans the gate is certain to skip, so that they are not
+    deskewed and feature-extracted for nothing. The gate stays the one place that decides: the
+    horizon is a stamp before which :meth:`MappingGate.should_run` returns False for the
+    current interval, announced only while no interval update is in flight.
+
+    After a mapping cycle the interval policy may answer with a new interval (one message per
+    pose covariance it receives, and with the budget policy one per cycle cost as well). Until
+    those answers have arrived the horizon is 0 (skip nothing): a front end that skipped on the
+    old interval could drop a scan that the new, shorter one would map. A horizon that reaches
+    the front end late is harmless: it can only be earlier than the current one, so fewer scans
+    are skipped there and the gate decides the rest exactly as without a horizon."""
+
+    def __init__(self, gate: MappingGate) -> None:
+        self.gate = gate
+        self._awaited = 0
+        self.n_published = 0
+
+    def _current(self) -> tuple[int, int]:
+        last = self.gate.last_open_ns
+        if self._awaited > 0 or last is None:
+            return (0 if last is None else last), 0
+        return last, last + int((self.gate.interval - self.gate.tolerance) * 1e9) - _HORIZON_MARGIN_NS
+
+    def after_cycle(self, awaited_interval_updates: int) -> tuple[int, int]:
+        """A cycle ran (the gate opened); the policy will send ``awaited_interval_updates``
+        intervals in reply. Returns ``(last_open_ns, horizon_ns)`` to announce (see
+        :func:`gate_will_skip`; horizon 0 = skip nothing)."""
+        self._awaited = max(0, int(awaited_interval_updates))
+        return self._current()
+
+    def after_interval(self) -> tuple[int, int]:
+        """An interval arrived (already applied to the gate). Returns what to announce."""
+        self._awaited = max(0, self._awaited - 1)
+        return self._current()
+
+
+def gate_will_skip(stamp_ns: int, last_open_ns: int, horizon_ns: int) -> bool:
+    """Whether a scan stamped ``stamp_ns`` is certain to be skipped by the gate, given the last
+    announcement of :class:`GateHorizon`. A stamp before the last opening (a bag replayed in a
+    loop) restarts the gate, so it is never skipped here."""
+    return horizon_ns > 0 and last_open_ns <= stamp_ns < horizon_ns

@@ -548,8 +548,14 @@ class ImageProjectionPipeline:
         self.projector = projector
         # False only to measure what deskew buys: points stay where the sensor measured them
         self.deskew = deskew
-        # IMU odometry this recent (s of sensor time before a scan) counts as a running stream
+        # IMU odometry counts as a running stream when its newest sample is this recent (s of
+        # sensor time before a scan) or arrived this recently (s of wall time, ``now``
+        # arguments): in lossless replay IMU preintegration may lag the IMU by more than half
+        # a second of sensor time while it works through a burst, and a scan deskewed without
+        # waiting for it would lose its initial guess (its translation over the interval)
         self.odom_active_window = 0.5
+        self.odom_active_wall = 0.5
+        self._odom_arrival: float | None = None
         self.gravity = gravity
         self.extrinsics = extrinsics
         self.imu_wait = imu_wait
@@ -600,10 +606,21 @@ class ImageProjectionPipeline:
         self._count("imu_in" if ok else "imu_rejected")
         return ok
 
-    def add_odometry(self, t: float, pose: np.ndarray) -> bool:
+    def add_odometry(self, t: float, pose: np.ndarray, now: float | None = None) -> bool:
         ok = bool(np.isfinite(pose).all()) and self.odom.add(t, pose)
         self._count("odom_in" if ok else "odom_rejected")
+        if ok and now is not None:
+            self._odom_arrival = now
         return ok
+
+    def _odom_running(self, stamp: float, now: float | None) -> bool:
+        odom_last = self.odom.last_time
+        if odom_last is None:
+            return False  # not started: never waited for
+        if odom_last >= stamp - self.odom_active_window:
+            return True
+        return (now is not None and self._odom_arrival is not None
+                and now - self._odom_arrival <= self.odom_active_wall)
 
     def add_scan(self, points: np.ndarray, stamp_ns: int, frame_id: str = "",
                  now: float | None = None) -> list[ScanOutcome]:
@@ -663,9 +680,8 @@ class ImageProjectionPipeline:
             # loses its initial guess (lossless replay, which bursts the IMU, would then depend
             # on which process was faster). A stream that stopped (not started yet, or reset)
             # is not waited for.
-            odom_last = self.odom.last_time
-            if covered and odom_last is not None and odom_last >= head.scan.stamp - self.odom_active_window:
-                covered = odom_last >= head.sweep_end
+            if covered and self._odom_running(head.scan.stamp, now):
+                covered = self.odom.last_time >= head.sweep_end
             waited = (flush
                       or (self._latest_stamp is not None
                           and self._latest_stamp >= head.sweep_end + self.imu_wait)

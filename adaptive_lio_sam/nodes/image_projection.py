@@ -4,7 +4,8 @@ Subscribes the raw cloud (``pointCloudTopic``), the IMU (``imuTopic``) and the I
 odometry (``odomTopic`` + ``_incremental``, optional); publishes the deskewed cloud info pair on
 ``lio_sam/deskew/cloud_info`` (+ ``/meta``) with the cloud's header stamp. Each scan is reported
 on ``lio_sam/scan_status``: ``deskewed`` or ``not_deskewed`` (published, the reason says why not)
-are non-terminal, ``dropped`` is terminal.
+are non-terminal, ``dropped`` is terminal, and so is ``skipped``: a scan that the mapping gate
+has announced it will skip (``lio_sam/mapping/gate_horizon``) is not processed at all.
 """
 from __future__ import annotations
 
@@ -13,17 +14,19 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from sensor_msgs.msg import Imu, PointCloud2
+from sensor_msgs.msg import Imu, PointCloud2, TimeReference
 
 from .. import topics
 from ..conversions import (
     CloudLayoutError,
     cloud_info_to_msgs,
+    gate_horizon_from_msg,
     imu_to_sample,
     odometry_to_pose,
     pointcloud2_to_array,
     stamp_to_ns,
 )
+from ..core.mapping_gate import gate_will_skip
 from ..core.projection import (
     OUTCOME_DROPPED,
     OUTCOME_NOT_DESKEWED,
@@ -34,6 +37,7 @@ from ..core.projection import (
 from .base import (
     QOS_IMU,
     QOS_INTERNAL,
+    QOS_LATCHED,
     QOS_SENSOR,
     ScanStatusReporter,
     declare_params,
@@ -60,6 +64,11 @@ class ImageProjectionNode(Node):
         self.pub_meta = self.create_publisher(DiagnosticArray, topics.DESKEW_CLOUD_INFO + topics.META_SUFFIX,
                                               QOS_INTERNAL)
         self.create_timer(_POLL_PERIOD, self._on_timer)
+        self._gate_horizon = (0, 0)
+        self.n_skipped_by_gate = 0
+        if p.image_projection.skip_gated_scans:
+            self.create_subscription(TimeReference, topics.MAPPING_GATE_HORIZON,
+                                     self._on_gate_horizon, QOS_LATCHED)
         self._warned_6axis = False
         self.get_logger().info(
             f"image projection ready: {p.sensor}, N_SCAN {p.N_SCAN}, Horizon_SCAN {p.Horizon_SCAN}, "
@@ -84,7 +93,7 @@ class ImageProjectionNode(Node):
 
     def _on_odom(self, msg: Odometry) -> None:
         t, pose = odometry_to_pose(msg)
-        if not self.pipeline.add_odometry(t, pose):
+        if not self.pipeline.add_odometry(t, pose, now=time.monotonic()):
             self.get_logger().warning(
                 f"IMU odometry at {t:.6f} s rejected (time not increasing or pose not finite)",
                 throttle_duration_sec=5.0)
@@ -92,8 +101,16 @@ class ImageProjectionNode(Node):
         # a scan may be waiting for exactly this sample (the odometry comes after the IMU)
         self._publish(self.pipeline.poll(time.monotonic()))
 
+    def _on_gate_horizon(self, msg: TimeReference) -> None:
+        self._gate_horizon = gate_horizon_from_msg(msg)
+
     def _on_cloud(self, msg: PointCloud2) -> None:
         stamp_ns = stamp_to_ns(msg.header.stamp)
+        if gate_will_skip(stamp_ns, *self._gate_horizon):
+            self.n_skipped_by_gate += 1
+            self.status.report(stamp_ns, "skipped", terminal=True,
+                               reason="mapping interval (announced by the mapping gate)")
+            return
         try:
             points = pointcloud2_to_array(msg)
         except CloudLayoutError as exc:
@@ -144,8 +161,9 @@ class ImageProjectionNode(Node):
             self._publish(self.pipeline.flush())
         except Exception as exc:  # noqa: BLE001 - shutting down: report, do not raise
             print(f"[image_projection] could not flush the last scans: {exc!r}", flush=True)
-        print(f"[image_projection] counters: {self.pipeline.counters}", flush=True)
-        write_node_summary(self, self.params, dict(self.pipeline.counters))
+        counters = dict(self.pipeline.counters, skipped_by_gate=self.n_skipped_by_gate)
+        print(f"[image_projection] counters: {counters}", flush=True)
+        write_node_summary(self, self.params, counters)
 
 
 def main(args=None) -> int:  # noqa: ANN001 - rclpy convention

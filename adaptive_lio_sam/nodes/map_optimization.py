@@ -23,7 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
 from rclpy.node import Node
-from sensor_msgs.msg import NavSatFix, PointCloud2
+from sensor_msgs.msg import NavSatFix, PointCloud2, TimeReference
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
@@ -31,6 +31,7 @@ from .. import topics
 from ..config import write_params_yaml
 from ..conversions import (
     CloudLayoutError,
+    gate_horizon_msg,
     msgs_to_cloud_info,
     navsatfix_to_fix,
     odometry_msg,
@@ -42,7 +43,7 @@ from ..conversions import (
 from ..core.cloud_info import LABEL_EDGE, LABEL_SURFACE
 from ..core.interval_policy import make_interval_policy, pose_covariance_traces
 from ..core.map_optimization import CycleResult, map_optimizer_from_params
-from ..core.mapping_gate import MappingGate
+from ..core.mapping_gate import GateHorizon, MappingGate
 from ..core.stamp_pairing import ExactStampPairer
 from ..core.evaluation import Trajectory, write_tum
 from ..core.voxel import voxel_downsample
@@ -55,6 +56,9 @@ class MapOptimizationNode(Node):
         self.core = map_optimizer_from_params(p)
         policy = make_interval_policy(p)
         self.gate = MappingGate(policy.initial_interval)
+        self.horizon = GateHorizon(self.gate)
+        self._gate_lock = threading.Lock()  # gate + horizon: worker (cycles) vs executor (intervals)
+        self._policy_uses_cost = p.interval_policy.type == "budget"
         self.status = ScanStatusReporter(self)
         self._lock = threading.Lock()       # guards self.core between worker and executor
         self._pending: deque = deque(maxlen=1)
@@ -78,6 +82,7 @@ class MapOptimizationNode(Node):
         self.pub_cov = self.create_publisher(PoseWithCovarianceStamped, topics.MAPPING_POSE_COVARIANCE,
                                              QOS_INTERNAL)
         self.pub_cost = self.create_publisher(Float64, topics.MAPPING_CYCLE_COST, QOS_INTERNAL)
+        self.pub_horizon = self.create_publisher(TimeReference, topics.MAPPING_GATE_HORIZON, QOS_LATCHED)
         self.pub_path = self.create_publisher(PathMsg, topics.MAPPING_PATH, QOS_LATCHED)
         self.pub_registered = self.create_publisher(PointCloud2, topics.MAPPING_CLOUD_REGISTERED, QOS_INTERNAL)
         self.pub_local_map = self.create_publisher(PointCloud2, topics.MAPPING_MAP_LOCAL, QOS_LATCHED)
@@ -124,8 +129,15 @@ class MapOptimizationNode(Node):
             self.core.add_gps_fix(navsatfix_to_fix(msg))
 
     def _on_interval(self, msg: Float64) -> None:
-        if not self.gate.set_interval(msg.data):
-            self.get_logger().warning(f"ignoring invalid mapping interval {msg.data!r} from the policy")
+        with self._gate_lock:
+            if not self.gate.set_interval(msg.data):
+                self.get_logger().warning(f"ignoring invalid mapping interval {msg.data!r} from the policy")
+            announce = self.horizon.after_interval()
+        self._announce(announce)
+
+    def _announce(self, horizon: tuple[int, int]) -> None:
+        if horizon[0] > 0:  # nothing to say before the first cycle
+            self.pub_horizon.publish(gate_horizon_msg(*horizon))
 
     def _drop(self, stamp_ns: int, reason: str) -> None:
         self._scans["dropped"] += 1
@@ -149,7 +161,9 @@ class MapOptimizationNode(Node):
                 self._drop(ci.stamp_ns, f"mapping cycle error: {exc!r}")
 
     def _handle(self, ci) -> None:  # noqa: ANN001 - CloudInfo
-        if not self.gate.should_run(ci.stamp_ns):
+        with self._gate_lock:
+            opened = self.gate.should_run(ci.stamp_ns)
+        if not opened:
             self._scans["skipped"] += 1
             self.status.report(ci.stamp_ns, "skipped", reason="mapping interval", terminal=True,
                                interval=f"{self.gate.interval:.3f}")
@@ -167,6 +181,13 @@ class MapOptimizationNode(Node):
             self.get_logger().info(
                 f"loop closure: keyframe {lc.index_from} -> {lc.index_to}, fitness {lc.fitness:.3f}")
         self._record_cycle(ci.stamp, res, wall_ms, cpu_s, loop_ms)
+        # announced before the covariance and the cost go out: the policy's answers to them may
+        # come back at once, and each must find itself awaited (and announce after this one)
+        awaited = int(res.covariance_ros is not None and self.pub_cov.get_subscription_count() > 0) \
+            + int(self._policy_uses_cost and self.pub_cost.get_subscription_count() > 0)
+        with self._gate_lock:
+            announce = self.horizon.after_cycle(awaited)
+        self._announce(announce)
         self._publish_cycle(ci, res, cpu_s)
         self.status.report(ci.stamp_ns, "processed", terminal=True,
                            registration=res.registration_status,

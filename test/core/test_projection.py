@@ -244,6 +244,39 @@ def test_scan_waits_for_imu_then_is_deskewed():
     assert p.counters["deskewed"] == 1
 
 
+def _odom(p: ImageProjectionPipeline, t0: float, t1: float, *, now: float | None,
+          speed: float = 1.0, dt: float = 0.02) -> None:
+    """IMU odometry moving along x at ``speed`` from STAMP + t0 to STAMP + t1."""
+    for k in range(int(round((t1 - t0) / dt)) + 1):
+        t = t0 + k * dt
+        pose = np.eye(4)
+        pose[0, 3] = speed * t
+        p.add_odometry(STAMP + t, pose, now=now)
+
+
+def test_scan_waits_for_imu_odometry_that_lags_in_a_burst():
+    """Lossless replay bursts the IMU: IMU preintegration may still be half a second of sensor
+    time behind when a scan's IMU is complete. A stream that delivered a moment ago (wall time)
+    is running: the scan waits for its odometry instead of losing the initial guess."""
+    p = pipeline()
+    _odom(p, -1.0, -0.6, now=50.0)              # 0.6 s behind the scan, but just arrived
+    feed_imu(p, -0.02, 0.12)
+    assert p.add_scan(spinning_scan(), STAMP_NS, now=50.01) == [] and p.n_pending == 1
+    _odom(p, -0.58, 0.12, now=50.02)
+    out = p.poll(now=50.02)
+    assert [o.status for o in out] == [OUTCOME_DESKEWED]
+    meta = out[0].cloud_info.meta
+    assert meta.odom_available and meta.deskew == "imu_rotation+odom_translation"
+    assert meta.initial_guess[0] == pytest.approx(0.0, abs=1e-9)   # x at the stamp
+
+    # the same lag with the stream silent for a second of wall time: stopped, not waited for
+    q = pipeline()
+    _odom(q, -1.0, -0.6, now=50.0)
+    feed_imu(q, -0.02, 0.12)
+    out = q.add_scan(spinning_scan(), STAMP_NS, now=51.0)
+    assert [o.status for o in out] == [OUTCOME_DESKEWED] and not out[0].cloud_info.meta.odom_available
+
+
 def test_scan_without_imu_is_published_flagged_after_the_wait():
     p = pipeline(imu_wait=0.3, wall_wait=2.0)
     assert p.add_scan(spinning_scan(), STAMP_NS) == []
