@@ -72,6 +72,11 @@ class GateHorizon:
         self._awaited = 0
         self.n_published = 0
 
+    @property
+    def awaiting(self) -> bool:
+        """Whether interval updates for the last cycle are still in flight."""
+        return self._awaited > 0
+
     def _current(self) -> tuple[int, int]:
         last = self.gate.last_open_ns
         if self._awaited > 0 or last is None:

@@ -23,6 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 from sensor_msgs.msg import NavSatFix, PointCloud2, TimeReference
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
@@ -49,6 +50,11 @@ from ..core.evaluation import Trajectory, write_tum
 from ..core.voxel import voxel_downsample
 from .base import QOS_INTERNAL, QOS_LATCHED, QOS_SENSOR, ScanStatusReporter, declare_params, run_node
 
+# How long a processed scan's terminal status waits for the interval policy's answer (its
+# answers take a few ms)
+_POLICY_ANSWER_WAIT = 0.5
+
+
 class MapOptimizationNode(Node):
     def __init__(self) -> None:
         super().__init__("map_optimization")
@@ -59,6 +65,10 @@ class MapOptimizationNode(Node):
         self.horizon = GateHorizon(self.gate)
         self._gate_lock = threading.Lock()  # gate + horizon: worker (cycles) vs executor (intervals)
         self._policy_uses_cost = p.interval_policy.type == "budget"
+        # terminal statuses of cycles whose interval answers are still in flight:
+        # [(deadline (monotonic s), stamp_ns, values)]
+        self._deferred_status: list[tuple[float, int, dict]] = []
+        self.n_unanswered_cycles = 0
         self.status = ScanStatusReporter(self)
         self._lock = threading.Lock()       # guards self.core between worker and executor
         self._pending: deque = deque(maxlen=1)
@@ -75,7 +85,12 @@ class MapOptimizationNode(Node):
         self.create_subscription(DiagnosticArray, topics.FEATURE_CLOUD_INFO + topics.META_SUFFIX,
                                  self._on_meta, QOS_INTERNAL)
         self.create_subscription(NavSatFix, p.gpsTopic, self._on_gps, QOS_SENSOR)
-        self.create_subscription(Float64, topics.POLICY_INTERVAL, self._on_interval, QOS_LATCHED)
+        # transient-local like the publisher (a late start still gets the latest interval), but a
+        # queue: the budget policy answers a keyframe twice (covariance and cost) within a
+        # millisecond, and the horizon counts the answers
+        self.create_subscription(Float64, topics.POLICY_INTERVAL, self._on_interval,
+                                 QoSProfile(depth=20, reliability=QOS_LATCHED.reliability,
+                                            durability=QOS_LATCHED.durability))
 
         self.pub_odom = self.create_publisher(Odometry, topics.MAPPING_ODOMETRY, QOS_INTERNAL)
         self.pub_odom_inc = self.create_publisher(Odometry, topics.MAPPING_ODOMETRY_INCREMENTAL, QOS_INTERNAL)
@@ -90,6 +105,7 @@ class MapOptimizationNode(Node):
         self.pub_keyframes = self.create_publisher(PointCloud2, topics.MAPPING_KEYFRAMES, QOS_LATCHED)
         self.create_service(Trigger, topics.MAPPING_SAVE_MAP, self._on_save_map)
         self.create_timer(5.0, self._publish_global_map)
+        self.create_timer(0.05, self._report_overdue_statuses)
 
         self._worker = threading.Thread(target=self._work, name="mapping", daemon=True)
         self._worker.start()
@@ -133,7 +149,24 @@ class MapOptimizationNode(Node):
             if not self.gate.set_interval(msg.data):
                 self.get_logger().warning(f"ignoring invalid mapping interval {msg.data!r} from the policy")
             announce = self.horizon.after_interval()
+            answered = [] if self.horizon.awaiting else self._deferred_status
+            if answered:
+                self._deferred_status = []
         self._announce(announce)
+        for _, stamp_ns, values in answered:
+            self.status.report(stamp_ns, "processed", terminal=True, **values)
+
+    def _report_overdue_statuses(self) -> None:
+        """A policy that does not answer (it rejected the covariance, or is not running) must
+        not hold a scan's status back for long."""
+        now = time.monotonic()
+        with self._gate_lock:
+            overdue = [d for d in self._deferred_status if d[0] <= now]
+            self._deferred_status = [d for d in self._deferred_status if d[0] > now]
+        for _, stamp_ns, values in overdue:
+            self.n_unanswered_cycles += 1
+            self.status.report(stamp_ns, "processed", terminal=True,
+                               note="reported without the interval policy's answer", **values)
 
     def _announce(self, horizon: tuple[int, int]) -> None:
         if horizon[0] > 0:  # nothing to say before the first cycle
@@ -189,11 +222,19 @@ class MapOptimizationNode(Node):
             announce = self.horizon.after_cycle(awaited)
         self._announce(announce)
         self._publish_cycle(ci, res, cpu_s)
-        self.status.report(ci.stamp_ns, "processed", terminal=True,
-                           registration=res.registration_status,
-                           degenerate=int(res.degenerate),
-                           keyframe=-1 if res.keyframe_index is None else res.keyframe_index,
-                           cycle_ms=f"{wall_ms:.1f}")
+        values = dict(registration=res.registration_status, degenerate=int(res.degenerate),
+                      keyframe=-1 if res.keyframe_index is None else res.keyframe_index,
+                      cycle_ms=f"{wall_ms:.1f}")
+        # The scan is done when the policy has answered its covariance (and cost): the lossless
+        # player then releases the next scan only once the interval for it is known, so that
+        # the gate's decisions do not depend on which message won the race
+        with self._gate_lock:
+            if self.horizon.awaiting:
+                self._deferred_status.append((time.monotonic() + _POLICY_ANSWER_WAIT, ci.stamp_ns,
+                                              values))
+                values = None
+        if values is not None:
+            self.status.report(ci.stamp_ns, "processed", terminal=True, **values)
         if res.registration_status == "too_few_features":
             self.get_logger().warning(
                 f"scan {ci.stamp:.3f}: not enough features ({res.n_corner} edge, {res.n_surf} "
@@ -350,10 +391,16 @@ class MapOptimizationNode(Node):
             self._stop = True
             self._wake.notify()
         self._worker.join(timeout=30.0)
+        with self._gate_lock:
+            pending, self._deferred_status = self._deferred_status, []
+        for _, stamp_ns, values in pending:
+            self.status.report(stamp_ns, "processed", terminal=True, **values)
         self.core.close()
         s = self._scans
         print(f"[map_optimization] scans received {s['received']}, processed {s['processed']}, "
-              f"skipped {s['skipped']}, dropped {s['dropped']}; keyframes {len(self.core.keyframes)}",
+              f"skipped {s['skipped']}, dropped {s['dropped']}; keyframes {len(self.core.keyframes)}; "
+              f"cycles the interval policy did not answer within {_POLICY_ANSWER_WAIT} s: "
+              f"{self.n_unanswered_cycles}",
               flush=True)
         if self.params.savePCD:
             files = self.save(self._out_dir, self.params.saveMapResolution)
