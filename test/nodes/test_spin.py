@@ -24,10 +24,20 @@ DEEP_RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
 @pytest.fixture
-def ctx():  # noqa: ANN201
+def spun():  # noqa: ANN201
+    """(node on a DrainingSpinner, its spinner, a probe node, the context), torn down after."""
     context = rclpy.Context()
     rclpy.init(context=context)
-    yield context
+    node = rclpy.create_node("spun", context=context)
+    probe = rclpy.create_node("probe", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    spinner = DrainingSpinner(node, executor)
+    yield node, spinner, probe, context
+    spinner.close()
+    executor.shutdown()
+    node.destroy_node()
+    probe.destroy_node()
     rclpy.try_shutdown(context=context)
 
 
@@ -43,12 +53,8 @@ def _wait_matched(publisher, spinner: DrainingSpinner) -> None:  # noqa: ANN001
     time.sleep(0.2)  # the subscriber's side of the match
 
 
-def test_bursts_arrive_complete_and_in_order_with_timers_and_services(ctx) -> None:  # noqa: ANN001
-    node = rclpy.create_node("spun", context=ctx)
-    probe = rclpy.create_node("probe", context=ctx)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    spinner = DrainingSpinner(node, executor)
+def test_bursts_arrive_complete_and_in_order_with_timers_and_services(spun) -> None:  # noqa: ANN001
+    node, spinner, probe, ctx = spun
     received: list[int] = []
     node.create_subscription(Imu, "imu_burst", lambda m: received.append(m.header.stamp.nanosec),
                              QOS_IMU)
@@ -57,59 +63,43 @@ def test_bursts_arrive_complete_and_in_order_with_timers_and_services(ctx) -> No
     node.create_service(Trigger, "spun_trigger",
                         lambda req, resp: setattr(resp, "success", True) or resp)
     pub = probe.create_publisher(Imu, "imu_burst", QOS_IMU)
-    try:
-        _wait_matched(pub, spinner)
-        # a burst far faster than one message per wake: the queue must be drained in order
-        msg = Imu()
-        for i in range(1500):
-            msg.header.stamp.nanosec = i
-            pub.publish(msg)
-        _spin_until(spinner, lambda: len(received) >= 1500)
-        assert received == list(range(1500))
-        _spin_until(spinner, lambda: len(ticks) >= 5)
+    _wait_matched(pub, spinner)
+    # a burst far faster than one message per wake: the queue must be drained in order
+    msg = Imu()
+    for i in range(1500):
+        msg.header.stamp.nanosec = i
+        pub.publish(msg)
+    _spin_until(spinner, lambda: len(received) >= 1500)
+    assert received == list(range(1500))
+    _spin_until(spinner, lambda: len(ticks) >= 5)
 
-        # the service answers a client on another node, both spun alternately on this thread
-        client = probe.create_client(Trigger, "spun_trigger")
-        assert client.wait_for_service(timeout_sec=5.0)
-        future = client.call_async(Trigger.Request())
-        probe_executor = SingleThreadedExecutor(context=ctx)
-        probe_executor.add_node(probe)
-        deadline = time.monotonic() + 10.0
-        while not future.done():
-            assert time.monotonic() < deadline, "service call timed out"
-            spinner.spin_once(timeout_sec=0.02)
-            probe_executor.spin_once(timeout_sec=0.02)
-        assert future.result().success
-    finally:
-        spinner.close()
-        executor.shutdown()
-        node.destroy_node()
-        probe.destroy_node()
+    # the service answers a client on another node, both spun alternately on this thread
+    client = probe.create_client(Trigger, "spun_trigger")
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    probe_executor = SingleThreadedExecutor(context=ctx)
+    probe_executor.add_node(probe)
+    deadline = time.monotonic() + 10.0
+    while not future.done():
+        assert time.monotonic() < deadline, "service call timed out"
+        spinner.spin_once(timeout_sec=0.02)
+        probe_executor.spin_once(timeout_sec=0.02)
+    assert future.result().success
 
 
-def test_subscription_created_later_and_message_info_callbacks(ctx) -> None:  # noqa: ANN001
-    node = rclpy.create_node("spun_late", context=ctx)
-    probe = rclpy.create_node("probe_late", context=ctx)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    spinner = DrainingSpinner(node, executor)
-    try:
-        spinner.spin_once(timeout_sec=0.01)  # the wait set exists before the subscription
-        got: list[tuple[int, int]] = []
-        node.create_subscription(
-            Int64, "late_topic",
-            lambda m, info: got.append((m.data, info["publication_sequence_number"])),
-            DEEP_RELIABLE)
-        pub = probe.create_publisher(Int64, "late_topic", DEEP_RELIABLE)
-        _wait_matched(pub, spinner)
-        for i in range(50):
-            pub.publish(Int64(data=i))
-        _spin_until(spinner, lambda: len(got) >= 50)
-        assert [d for d, _ in got] == list(range(50))
-        sequence = [s for _, s in got]
-        assert sequence == sorted(sequence) and len(set(sequence)) == 50
-    finally:
-        spinner.close()
-        executor.shutdown()
-        node.destroy_node()
-        probe.destroy_node()
+def test_subscription_created_later_and_message_info_callbacks(spun) -> None:  # noqa: ANN001
+    node, spinner, probe, _ = spun
+    spinner.spin_once(timeout_sec=0.01)  # the wait set exists before the subscription
+    got: list[tuple[int, int]] = []
+    node.create_subscription(
+        Int64, "late_topic",
+        lambda m, info: got.append((m.data, info["publication_sequence_number"])),
+        DEEP_RELIABLE)
+    pub = probe.create_publisher(Int64, "late_topic", DEEP_RELIABLE)
+    _wait_matched(pub, spinner)
+    for i in range(50):
+        pub.publish(Int64(data=i))
+    _spin_until(spinner, lambda: len(got) >= 50)
+    assert [d for d, _ in got] == list(range(50))
+    sequence = [s for _, s in got]
+    assert sequence == sorted(sequence) and len(set(sequence)) == 50
