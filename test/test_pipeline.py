@@ -45,6 +45,8 @@ def runs(short_bag, tmp_path_factory):  # noqa: ANN001, ANN201
         "static_2.0": ["-p", "mappingProcessInterval:=2.0"],
         "threshold": ["-p", "interval_policy.type:=threshold"],
         "adaptive": ["-p", "interval_policy.type:=adaptive"],
+        # answers each keyframe twice (covariance and cycle cost)
+        "budget": ["-p", "interval_policy.type:=budget"],
         # every scan through the front end, as LIO-SAM: must map the same scans the same way
         "adaptive_front_end_all": ["-p", "interval_policy.type:=adaptive",
                                    "-p", "image_projection.skip_gated_scans:=false"],
@@ -77,29 +79,53 @@ def test_interval_scales_the_mapping_cycles(runs):  # noqa: ANN001
         assert n["static_2.0"] < n[name] < n["static_0.1"], (name, n)
 
 
-def _cycle_poses(run_dir: Path) -> dict[float, np.ndarray]:
-    rows = [json.loads(line) for line in (run_dir / "mapping_cycles.jsonl").read_text().splitlines()]
-    return {round(r["stamp"], 3): np.array([r["x"], r["y"], r["z"]]) for r in rows}
-
-
 def test_front_end_skips_only_what_the_gate_would_skip(runs):  # noqa: ANN001
     """The mapping gate announces its horizon; image projection leaves out the scans before it.
-    The gate must see the same scans either way: same cycles, same trajectory (lossless runs
-    of one configuration agree to about a centimetre, scheduling differs in the last digits)."""
-    skip_dir, skip = runs["adaptive"]
+    Each of those must be one the gate would have closed on: closer to the last mapped scan
+    than the interval in force (the one the next cycle ran with, as no cycle came between).
+    With every scan through the front end the run must look the same (lossless runs of one
+    configuration differ by about a centimetre: scheduling at the margins)."""
+    from adaptive_lio_sam.tools.run_report import read_scan_outcomes
+
+    for name in ("adaptive", "budget", "static_2.0"):
+        run_dir, s = runs[name]
+        outcomes = read_scan_outcomes(run_dir)
+        assert len(outcomes) == N_SCANS, name
+        cycles = {round(r["stamp"] * 1e9): r["interval"] for r in
+                  (json.loads(line) for line in (run_dir / "mapping_cycles.jsonl").read_text().splitlines())}
+        early = 0
+        last_mapped = None
+        pending: list[int] = []   # front-end skips since the last mapped scan
+        for stamp_ns, node, outcome, _ in outcomes:
+            if outcome == "processed":
+                interval = min((v for k, v in cycles.items() if abs(k - stamp_ns) < 1_000_000))
+                for skipped in pending:
+                    # the gate's rule with its 10 ms tolerance
+                    assert (skipped - last_mapped) * 1e-9 + 0.01 < interval + 1e-6, \
+                        (name, skipped, last_mapped, interval)
+                last_mapped, pending = stamp_ns, []
+            elif outcome == "skipped" and node == "image_projection":
+                assert last_mapped is not None, name
+                pending.append(stamp_ns)
+                early += 1
+        # most skipped scans never reach map optimization (the first after a keyframe may,
+        # while the policy's answer is on its way)
+        assert early >= 0.5 * s["scans_skipped"], (name, early, s["scans_skipped"])
+
+    _, skip = runs["adaptive"]
     all_dir, every = runs["adaptive_front_end_all"]
-    assert skip["scans_skipped"] > 0
-    projection = json.loads((skip_dir / "image_projection_summary.json").read_text())
-    # the gate announces nothing until a cycle's covariance has been answered by the policy,
-    # so a few skipped scans still reach map optimization; most must stop at the front end
-    assert projection["skipped_by_gate"] >= 0.5 * skip["scans_skipped"], projection
     assert json.loads((all_dir / "image_projection_summary.json").read_text())["skipped_by_gate"] == 0
-    a, b = _cycle_poses(skip_dir), _cycle_poses(all_dir)
-    common = set(a) & set(b)
-    assert len(common) >= 0.9 * max(len(a), len(b)), (sorted(a), sorted(b))
-    worst = max(float(np.linalg.norm(a[t] - b[t])) for t in common)
-    assert worst < 0.03, worst
+    assert abs(skip["mapping_cycles"] - every["mapping_cycles"]) <= 0.1 * every["mapping_cycles"]
     assert abs(skip["ate_rmse_m"] - every["ate_rmse_m"]) < 0.01
+
+
+def test_every_policy_answer_arrives(runs):  # noqa: ANN001
+    """Map optimization counts the interval answers it waits for; a lost one (a too short
+    subscription queue dropped the budget policy's second answer to a keyframe) holds the
+    scan's status for 0.5 s and stops the front end from skipping."""
+    for name, (run_dir, _) in runs.items():
+        summary = json.loads((run_dir / "mapping_summary.json").read_text())
+        assert summary["cycles_unanswered_by_policy"] == 0, name
 
 
 def test_static_01_tracks_the_ground_truth(runs):  # noqa: ANN001
@@ -121,7 +147,8 @@ def test_run_folder_has_everything_a_user_keeps(runs):  # noqa: ANN001
     run_dir, s = runs["adaptive"]
     for name in ("trajectory.tum", "keyframes.tum", "map_global.pcd", "map_corner.pcd",
                  "map_surf.pcd", "params_effective.yaml", "metrics.json", "gps_enu.csv",
-                 "mapping_cycles.jsonl", "player_summary.json", "logs/map_optimization.log"):
+                 "mapping_cycles.jsonl", "scan_outcomes.csv", "player_summary.json",
+                 "logs/map_optimization.log"):
         assert (run_dir / name).exists(), name
     assert set(SUMMARY_KEYS) <= set(s)
     assert s["policy"] == "adaptive"

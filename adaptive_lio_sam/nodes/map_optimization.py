@@ -339,6 +339,7 @@ class MapOptimizationNode(Node):
                 "local_maps_prepared": self.core.n_local_maps_prepared,
                 "local_maps_built_in_cycle": self.core.n_local_maps_built,
                 "gps_datum_lla": datum, "keyframe_cloud_mb": self.core.keyframes.cloud_bytes() / 1e6,
+                "cycles_unanswered_by_policy": self.n_unanswered_cycles,
             }
         written = []
         for name, stamps, poses in (("trajectory.tum", scan_stamps, scan_poses),

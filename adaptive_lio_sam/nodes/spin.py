@@ -40,7 +40,7 @@ class DrainingSpinner:
         self._last_poll = 0.0
         self._handles = ExitStack()
         self._seen: tuple | None = None
-        self._layout: tuple = ((), (), (), ())
+        self._others: tuple = ((), (), ())          # entered timers, services, clients
         self._wait_set = None
         self._subscriptions: list[tuple[int, Subscription, bool]] = []
 
@@ -73,7 +73,7 @@ class DrainingSpinner:
             with_info = sub._callback_type is not Subscription.CallbackType.MessageOnly
             self._subscriptions.append((sub.handle.pointer, sub, with_info))
         self._wait_set = ws
-        self._layout = (entered["sub"], entered["timer"], entered["service"], entered["client"])
+        self._others = (entered["timer"], entered["service"], entered["client"])
         self._seen = layout
 
     def spin_once(self, timeout_sec: float) -> None:
@@ -84,7 +84,7 @@ class DrainingSpinner:
         # the same wait set is reused: rcl_wait leaves non-ready entries cleared, so put every
         # entity back before each wait (cheap: pointers only)
         ws.clear_entities()
-        _, timers, services, clients = self._layout
+        timers, services, clients = self._others
         for _, sub, _ in self._subscriptions:
             ws.add_subscription(sub.handle)
         for timer in timers:
@@ -122,5 +122,6 @@ class DrainingSpinner:
     def close(self) -> None:
         self._handles.close()
         self._seen = None
-        self._layout = ((), (), (), ())
+        self._subscriptions = []
+        self._others = ((), (), ())
         self._wait_set = None

@@ -923,10 +923,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_arg_parser().parse_args(argv)
         result = _run(args)
-    except BenchmarkError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    except BagError as exc:
+    except (BenchmarkError, BagError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

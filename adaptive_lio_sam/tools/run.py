@@ -164,7 +164,7 @@ def node_command(name: str, params_file: Path) -> list[str]:
 def run_pipeline(cfg: RunConfig, params: Params) -> int:
     """Run everything; returns the exit code. The run folder is complete even after Ctrl-C."""
     from .run_monitor import RunMonitor
-    from .run_report import build_metrics, print_summary
+    from .run_report import build_metrics, print_summary, write_scan_outcomes
 
     out = cfg.out_dir
     (out / "logs").mkdir(parents=True, exist_ok=True)
@@ -236,6 +236,7 @@ def run_pipeline(cfg: RunConfig, params: Params) -> int:
                             lossless=cfg.lossless, interrupted=interrupted,
                             exit_codes={n: p.returncode for n, p in children.procs.items()})
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
+    write_scan_outcomes(out / "scan_outcomes.csv", monitor)
     print_summary(metrics, out)
     if interrupted:
         return 130

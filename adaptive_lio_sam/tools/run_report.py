@@ -21,7 +21,8 @@ from ..core.evaluation import (
 )
 from ..core.geometry import pose_inverse
 
-__all__ = ["build_metrics", "print_summary", "read_cycles", "read_gps_enu", "SUMMARY_KEYS"]
+__all__ = ["build_metrics", "print_summary", "read_cycles", "read_gps_enu", "read_scan_outcomes",
+           "write_scan_outcomes", "SUMMARY_KEYS"]
 
 SUMMARY_KEYS = (
     "policy", "scans_received", "scans_processed", "scans_skipped", "scans_dropped",
@@ -35,6 +36,28 @@ def read_cycles(run_dir: Path) -> list[dict]:
     if not path.exists():
         return []
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def write_scan_outcomes(path: Path, monitor) -> None:  # noqa: ANN001 - RunMonitor
+    """One line per scan: its stamp (ns), the node that finished with it, the outcome and the
+    reason (processed / skipped / dropped; the scan accounting of metrics.json, scan by scan)."""
+    with open(path, "w") as f:
+        f.write("# stamp_ns,node,outcome,reason\n")
+        for stamp_ns in sorted(monitor.terminal):
+            node, outcome, reason = monitor.terminal[stamp_ns]
+            f.write(f"{stamp_ns},{node},{outcome},{reason.replace(',', ';')}\n")
+
+
+def read_scan_outcomes(run_dir: Path) -> list[tuple[int, str, str, str]]:
+    path = run_dir / "scan_outcomes.csv"
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        if line and not line.startswith("#"):
+            stamp, node, outcome, reason = line.split(",", 3)
+            rows.append((int(stamp), node, outcome, reason))
+    return rows
 
 
 def read_gps_enu(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
