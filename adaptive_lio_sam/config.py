@@ -160,6 +160,11 @@ class ImuPreintegrationParams:
     incremental_odometry_rate: float = _p(
         50.0, "Hz, at most this rate of odometry/imu_incremental (image projection's input; "
         "0 = every IMU message, as LIO-SAM). odometry/imu stays at the IMU rate")
+    correction_rotation_sigma: float = _p(
+        0.05, "rad, sigma of a lidar-odometry correction's rotation (LIO-SAM's correctionNoise)")
+    correction_translation_sigma: float = _p(
+        0.1, "m, sigma of a lidar-odometry correction's position (LIO-SAM's correctionNoise); "
+        "smaller trusts the lidar over the IMU's integration between mapping cycles")
 
 
 @dataclass
@@ -263,6 +268,9 @@ class Params:
     surroundingkeyframeAddingAngleThreshold: float = _p(0.2, "rad, keyframe when turned this far")
     surroundingKeyframeDensity: float = _p(2.0, "m, spacing of keyframes in the local map")
     surroundingKeyframeSearchRadius: float = _p(50.0, "m, radius of the local map")
+    surroundingKeyframeRecentSeconds: float = _p(10.0, "s, every keyframe this much older than the "
+                                                 "newest joins the local map unthinned (LIO-SAM: "
+                                                 "10 s, fixed); 0 = only the thinned ones")
 
     # Loop closure
     loopClosureEnableFlag: bool = _p(True, "detect loops and add loop factors")
@@ -272,6 +280,18 @@ class Params:
     historyKeyframeSearchTimeDiff: float = _p(30.0, "s, loop candidates older than this")
     historyKeyframeSearchNum: int = _p(25, "keyframes fused into the loop candidate's submap")
     historyKeyframeFitnessScore: float = _p(0.3, "m^2, ICP fitness needed to accept a loop")
+    loopClosureFitness: str = _p("overlap", "how a loop is aligned and judged: overlap (coarse-to-"
+                                 "fine ICP, yaw search, overlap + inlier RMS + drift check) or "
+                                 "lio_sam (one 30 m ICP, historyKeyframeFitnessScore)")
+    loopClosureInlierDistance: float = _p(0.5, "m, a loop point is matched within this (overlap)")
+    loopClosureMinOverlap: float = _p(0.7, "fraction of the keyframe's points matched (overlap)")
+    loopClosureMaxRmse: float = _p(0.3, "m, largest RMS distance of the matches (overlap)")
+    loopClosureYawSearch: float = _p(10.0, "deg, ICP also starts this far off in yaw, 5 deg "
+                                     "steps (overlap; 0: from the drifted pose only)")
+    loopClosureMaxDriftRatio: float = _p(0.05, "largest plausible correction: 1 m + this x the "
+                                         "path between the keyframes (overlap)")
+    loopClosureMinConstraint: float = _p(0.02, "fraction of the matches whose normals constrain the "
+                                         "weakest translation direction (overlap; a corridor: ~0)")
 
     # Visualization
     globalMapVisualizationSearchRadius: float = _p(1000.0, "m, radius of the published global map")
@@ -333,6 +353,15 @@ def _validation_errors(p: Params) -> Iterable[str]:
                "need 0 <= lidarMinRange < lidarMaxRange")
     for name in ("imuAccNoise", "imuGyrNoise", "imuAccBiasN", "imuGyrBiasN", "imuGravity"):
         yield from positive(name, getattr(p, name))
+    from .core.loop_closure import FITNESS_MODES
+
+    if p.loopClosureFitness not in FITNESS_MODES:
+        yield f"loopClosureFitness = {p.loopClosureFitness!r}: must be one of {', '.join(FITNESS_MODES)}"
+    if not 0.0 < p.loopClosureMinOverlap <= 1.0:
+        yield f"loopClosureMinOverlap = {p.loopClosureMinOverlap!r}: must be in (0, 1]"
+    for name in ("loopClosureYawSearch", "loopClosureMaxDriftRatio", "loopClosureMinConstraint"):
+        if not (getattr(p, name) >= 0 and math.isfinite(getattr(p, name))):
+            yield f"{name} = {getattr(p, name)!r}: must be a number >= 0"
     if p.gpsGate not in ("innovation", "lio_sam"):
         yield f"gpsGate = {p.gpsGate!r}: must be innovation or lio_sam"
     for name in ("gpsMaxTimeOffset", "gpsLostAfter"):
@@ -356,8 +385,12 @@ def _validation_errors(p: Params) -> Iterable[str]:
                  "surroundingKeyframeDensity", "surroundingKeyframeSearchRadius",
                  "mappingProcessInterval", "loopClosureFrequency",
                  "historyKeyframeSearchRadius", "historyKeyframeFitnessScore",
+                 "loopClosureInlierDistance", "loopClosureMaxRmse",
                  "globalMapVisualizationLeafSize", "globalMapVisualizationPoseDensity"):
         yield from positive(name, getattr(p, name))
+    if not p.surroundingKeyframeRecentSeconds >= 0:
+        yield (f"surroundingKeyframeRecentSeconds = {p.surroundingKeyframeRecentSeconds}: must be "
+               ">= 0 (0 keeps only the keyframes thinned by surroundingKeyframeDensity)")
     if p.saveMapResolution < 0:
         yield f"saveMapResolution = {p.saveMapResolution}: must be >= 0 (0 keeps every point)"
     for name in ("edgeFeatureMinValidNum", "surfFeatureMinValidNum", "surroundingKeyframeSize",
@@ -369,6 +402,10 @@ def _validation_errors(p: Params) -> Iterable[str]:
     if not (rate >= 0 and math.isfinite(rate)):
         yield (f"imu_preintegration.incremental_odometry_rate = {rate}: must be >= 0 Hz "
                "(0 publishes every IMU message)")
+    for name in ("correction_rotation_sigma", "correction_translation_sigma"):
+        v = getattr(p.imu_preintegration, name)
+        if not (v > 0 and math.isfinite(v)):
+            yield f"imu_preintegration.{name} = {v}: must be > 0"
     if not (p.scan_to_map.reuse_correspondences_within >= 0):
         yield (f"scan_to_map.reuse_correspondences_within = "
                f"{p.scan_to_map.reuse_correspondences_within}: must be >= 0 m")

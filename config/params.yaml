@@ -78,6 +78,11 @@
     surroundingkeyframeAddingAngleThreshold: 0.2
     surroundingKeyframeDensity: 2.0
     surroundingKeyframeSearchRadius: 50.0
+    # s: keyframes this recent join the local map unthinned (LIO-SAM: 10 s, for turning in
+    # place). With dense keyframes (mapping every scan) they stack their hand-off errors into
+    # the local map: on park-rig bags 0 cut static 0.1 s ATE by 41 % (README, "Why mapping
+    # every scan was the least accurate"); on urban stress bags it was neutral
+    surroundingKeyframeRecentSeconds: 10.0
 
     # Loop closure
     loopClosureEnableFlag: true
@@ -107,6 +112,11 @@
     # IMU preintegration (this project): odometry/imu_incremental only feeds image projection
     imu_preintegration:
       incremental_odometry_rate: 50.0      # Hz at most; 0 = every IMU message (LIO-SAM)
+      # LIO-SAM's correctionNoise. 0.01 rad / 0.02 m trusted the lidar over a poor IMU's
+      # integration: stress unit static 0.5 s -32 %, park-rig 0.5 s unchanged (README, "Why long
+      # intervals lose on the stress unit")
+      correction_rotation_sigma: 0.05      # rad
+      correction_translation_sigma: 0.1    # m
 
     # Interval policy (thesis chapter 3). The policy files in config/policies/ override this.
     interval_policy:

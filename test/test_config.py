@@ -62,6 +62,8 @@ def test_ros1_lio_sam_layout_is_read(tmp_path):
     ("extrinsicRot:=[1, 1, 0, 0, 1, 0, 0, 0, 1]", r"extrinsicRot is not a rotation"),
     ("N_SCAN:=abc", r"N_SCAN = 'abc': expected int"),
     ("lidarMinRange:=5000", r"lidarMinRange.*lidarMaxRange"),
+    ("surroundingKeyframeRecentSeconds:=-1", r"surroundingKeyframeRecentSeconds.*>= 0"),
+    ("imu_preintegration.correction_translation_sigma:=0", r"correction_translation_sigma.*> 0"),
 ])
 def test_invalid_values_name_the_parameter(override, match):
     with pytest.raises(ConfigError, match=match):

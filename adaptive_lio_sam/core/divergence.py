@@ -3,14 +3,23 @@
 A LIO pipeline that lost its track still publishes poses and exits 0; this says when it happened
 and why. Two kinds of evidence, each a rule over a short window:
 
-- ``registration``: in the last ``window`` mapping cycles, at least ``bad_share`` of them had a
-  degenerate scan-to-map problem or ended without an estimate (too few features or
-  correspondences: the prediction was kept);
-- ``gps``: ``gps_count`` fixes in a row disagree with the track by more than ``gps_bound`` metres
-  horizontally (the innovation of ``core.gps``), or the GPS gate had to re-anchor the track.
+- ``registration``: in the last ``window`` mapping cycles, at least ``bad_share`` of them ended
+  without an estimate (too few features or correspondences: the prediction was kept);
+- ``gps``: ``gps_count`` fixes in a row, spanning at least ``gps_span_s`` seconds, disagree with
+  the track: the innovation gate of ``core.gps`` refused them (their innovation is implausible for
+  the pose's own uncertainty), or they are more than ``gps_bound`` metres off horizontally; or
+  the GPS gate had to re-anchor the track. (With the metre bound alone a track 4-6 m off for
+  13 s, every fix refused at chi2 10-22, went unreported: a stress-unit run at 1.76 m ATE.)
+  The span keeps a multipath burst (a few seconds of fixes off by 10-20 m while the track is
+  fine) from reading as a lost track; a lost track keeps disagreeing.
 
 The first rule that fires marks the track as lost at that stamp; every later firing is kept as
 an event too (a run can be lost, re-anchored by GPS, and lost again).
+
+A window where at least ``bad_share`` of the cycles were degenerate is a warning
+(``weak_geometry``), not a loss: in a hedge corridor or an open field most cycles are degenerate
+while the track holds to centimetres across the weak direction (and may drift along it), so it
+says where scan matching could not see, and the run is not marked lost for it.
 """
 from __future__ import annotations
 
@@ -19,15 +28,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["DivergenceMonitor", "DivergenceEvent", "BAD_REGISTRATION"]
+__all__ = ["DivergenceMonitor", "DivergenceEvent", "BAD_REGISTRATION", "WARNING_RULES"]
 
 BAD_REGISTRATION = ("too_few_features", "too_few_correspondences")
+WARNING_RULES = ("weak_geometry",)
 
 
 @dataclass
 class DivergenceEvent:
     stamp: float
-    rule: str         # registration | gps | gps_reanchor
+    rule: str         # registration | gps | gps_reanchor (losses) | weak_geometry (a warning)
     evidence: str     # one sentence with the numbers
 
 
@@ -37,22 +47,30 @@ class DivergenceMonitor:
     bad_share: float = 0.5
     gps_bound: float = 10.0
     gps_count: int = 3
+    gps_span_s: float = 10.0
     events: list[DivergenceEvent] = field(default_factory=list)
     _cycles: deque = field(default_factory=deque, repr=False)
     _gps_run: int = field(default=0, repr=False)
     _gps_norms: list = field(default_factory=list, repr=False)
+    _gps_since: float | None = field(default=None, repr=False)
     _active: set = field(default_factory=set, repr=False)
     start_stamp: float | None = None
     n_cycles: int = 0
     n_bad_cycles: int = 0
+    n_degenerate_cycles: int = 0
+
+    @property
+    def losses(self) -> list[DivergenceEvent]:
+        return [e for e in self.events if e.rule not in WARNING_RULES]
 
     @property
     def lost(self) -> bool:
-        return bool(self.events)
+        return bool(self.losses)
 
     @property
     def lost_at(self) -> float | None:
-        return self.events[0].stamp if self.events else None
+        losses = self.losses
+        return losses[0].stamp if losses else None
 
     def _fire(self, stamp: float, rule: str, evidence: str) -> DivergenceEvent | None:
         if rule in self._active:  # already firing: one event per episode
@@ -69,23 +87,34 @@ class DivergenceMonitor:
         if status == "first_scan":
             return None
         self.n_cycles += 1
-        bad = bool(degenerate) or status in BAD_REGISTRATION
-        self.n_bad_cycles += int(bad)
-        self._cycles.append((stamp, status, bool(degenerate), bad))
+        failed = status in BAD_REGISTRATION
+        self.n_bad_cycles += int(failed)
+        self.n_degenerate_cycles += int(bool(degenerate))
+        self._cycles.append((stamp, failed, bool(degenerate)))
         while len(self._cycles) > self.window:
             self._cycles.popleft()
         if len(self._cycles) < self.window:
             return None
-        n_bad = sum(c[3] for c in self._cycles)
-        if n_bad < self.bad_share * self.window:
-            self._active.discard("registration")
-            return None
+        n_fail = sum(c[1] for c in self._cycles)
         n_deg = sum(c[2] for c in self._cycles)
-        n_fail = sum(c[1] in BAD_REGISTRATION for c in self._cycles)
-        return self._fire(stamp, "registration",
-                          f"{n_bad} of the last {self.window} mapping cycles failed "
-                          f"({n_deg} degenerate, {n_fail} without enough features or "
-                          f"correspondences) since {self._cycles[0][0]:.2f}")
+        since = self._cycles[0][0]
+        event = None
+        if n_fail >= self.bad_share * self.window:
+            event = self._fire(stamp, "registration",
+                               f"{n_fail} of the last {self.window} mapping cycles failed "
+                               f"(without enough features or correspondences; {n_deg} "
+                               f"degenerate) since {since:.2f}")
+        else:
+            self._active.discard("registration")
+        if n_deg >= self.bad_share * self.window:
+            warning = self._fire(stamp, "weak_geometry",
+                                 f"{n_deg} of the last {self.window} mapping cycles were "
+                                 f"degenerate since {since:.2f}: scan matching cannot see some "
+                                 "direction here, the track may drift along it")
+            event = event or warning
+        else:
+            self._active.discard("weak_geometry")
+        return event
 
     def add_gps(self, stamp: float, innovation: np.ndarray, reason: str) -> DivergenceEvent | None:
         """One GPS decision (innovation m, the gate's reason); returns a new event, if any."""
@@ -98,18 +127,22 @@ class DivergenceMonitor:
                               f"GPS disagreed for the gate's whole patience; re-anchored by "
                               f"{float(np.linalg.norm(innovation[:2])):.1f} m")
         norm = float(np.linalg.norm(np.asarray(innovation, dtype=float)[:2]))
-        if norm <= self.gps_bound:
+        if norm <= self.gps_bound and reason != "innovation":
             self._gps_run = 0
             self._gps_norms = []
             self._active.discard("gps")
             return None
+        if self._gps_run == 0:
+            self._gps_since = stamp
         self._gps_run += 1
         self._gps_norms.append(norm)
-        if self._gps_run < self.gps_count:
+        span = stamp - self._gps_since
+        if self._gps_run < self.gps_count or span < self.gps_span_s:
             return None
-        return self._fire(stamp, "gps", f"{self._gps_run} GPS fixes in a row disagree with the "
-                          f"track by {min(self._gps_norms):.1f}-{max(self._gps_norms):.1f} m "
-                          f"(bound {self.gps_bound:g} m)")
+        return self._fire(stamp, "gps", f"{self._gps_run} GPS fixes in a row over {span:.1f} s "
+                          f"disagree with the track by {min(self._gps_norms):.1f}-"
+                          f"{max(self._gps_norms):.1f} m (refused by the innovation gate or "
+                          f"beyond {self.gps_bound:g} m)")
 
     def summary(self) -> dict:
         return {
@@ -117,9 +150,10 @@ class DivergenceMonitor:
             "lost_at": self.lost_at,
             "lost_after_s": (self.lost_at - self.start_stamp)
             if self.lost and self.start_stamp is not None else None,
-            "evidence": self.events[0].evidence if self.events else None,
+            "evidence": self.losses[0].evidence if self.lost else None,
             "events": [{"stamp": e.stamp, "rule": e.rule, "evidence": e.evidence}
                        for e in self.events[:50]],
             "bad_registration_cycles": self.n_bad_cycles,
+            "degenerate_cycles": self.n_degenerate_cycles,
             "cycles": self.n_cycles,
         }

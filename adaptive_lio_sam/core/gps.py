@@ -48,6 +48,9 @@ class GpsMeasurement:
     variances: np.ndarray  # (3,) m^2, east, north, up
 
 
+# rad: the map frame's yaw against ENU before GPS fixes it (LIO-SAM's prior on the first pose's
+# rotation, variance 1e-2 rad^2)
+MAP_YAW_SIGMA = 0.1
 CHI2_99_2DOF = 9.21
 CHI2_99_3DOF = 11.34
 
@@ -88,6 +91,10 @@ class GpsFactorSource:
         self._last_used: np.ndarray | None = None
         self._travel_since_used = 0.0
         self._last_position: np.ndarray | None = None
+        self._first_position: np.ndarray | None = None
+        # the datum fix was taken where the map starts (before the track moved 1 m): only then
+        # does it say where the first fixes must be (see _datum_covariance)
+        self._datum_at_start = False
         self._rejecting_since: float | None = None
         self.enu: LocalENU | None = None
         self.n_received = 0
@@ -116,6 +123,9 @@ class GpsFactorSource:
             return None
         if self.enu is None:
             self.enu = LocalENU(fix.latitude, fix.longitude, fix.altitude)
+            self._datum_at_start = (self._last_position is None or self._first_position is None
+                                    or float(np.linalg.norm(self._last_position
+                                                            - self._first_position)) < 1.0)
         enu = self.enu.to_enu(fix.latitude, fix.longitude, fix.altitude)
         cov = np.asarray(fix.covariance, dtype=float).reshape(3, 3)
         m = GpsMeasurement(t=fix.t, enu=np.asarray(enu, dtype=float), variances=np.diag(cov).copy())
@@ -143,6 +153,8 @@ class GpsFactorSource:
         if self._last_position is not None:
             self._travel_since_used += float(np.linalg.norm(current_position - self._last_position))
         self._last_position = current_position.copy()
+        if self._first_position is None and first_keyframe_position is not None:
+            self._first_position = np.asarray(first_keyframe_position, dtype=float).copy()
         if self.gate == "innovation":
             return self._innovation_factor(stamp, first_keyframe_position, current_position,
                                            pose_position_variances, position_covariance, velocity)
@@ -192,6 +204,21 @@ class GpsFactorSource:
                 self._queue.popleft()
         return best
 
+    def _datum_covariance(self, position: np.ndarray) -> np.ndarray:
+        """Where the first fix may be, seen from the track, before any GPS factor.
+
+        The graph's marginal is no help then: it is the gauge of LIO-SAM's 1e8 m^2 prior on the
+        first pose, and against it any fix passes (a 5 m multipath fix 7 m into a park-rig run
+        was accepted with chi2 0 and set the map's yaw, bending the whole track). What is
+        known is that the map starts at the datum fix (the first valid one, taken at the first
+        keyframe) with that fix's error, and that the map's yaw against ENU is uncertain by
+        the first pose's prior (0.1 rad): so the datum fix's variance plus that yaw times the
+        distance from the datum. A datum taken after the track moved (GPS came up late) says
+        nothing of the sort: then the marginal decides, as before."""
+        datum = np.maximum(self.history[0].variances, 1.0) if self.history else np.ones(3)
+        lateral = (MAP_YAW_SIGMA * float(np.linalg.norm(np.asarray(position)[:2]))) ** 2
+        return np.diag(datum) + np.diag([lateral, lateral, 0.0])
+
     def _innovation_factor(self, stamp: float, first_position: np.ndarray | None,
                            position: np.ndarray, pose_variances: np.ndarray,
                            position_covariance: np.ndarray | None,
@@ -209,6 +236,8 @@ class GpsFactorSource:
         if position_covariance is None:
             pv = np.asarray(pose_variances, dtype=float)
             position_covariance = np.diag([pv[0], pv[1], pv[0]])
+        if self.n_used == 0 and self._datum_at_start:
+            position_covariance = self._datum_covariance(position)
         var = np.maximum(m.variances, 1.0)  # LIO-SAM's floor
         dims = 3 if self.use_elevation else 2
         r = (m.enu - predicted)[:dims]

@@ -163,9 +163,9 @@ class MapOptimizer:
     def __init__(self, *, registration: ScanToMapRegistration, graph: PoseGraph,
                  gps: GpsFactorSource | None, loop: LoopClosure | None,
                  keyframe_dist: float, keyframe_angle: float, search_radius: float,
-                 keyframe_density: float, corner_leaf: float, surf_leaf: float,
-                 use_imu_heading: bool, imu_rpy_weight: float, rotation_tolerance: float,
-                 z_tolerance: float) -> None:
+                 keyframe_density: float, recent_keyframe_seconds: float,
+                 corner_leaf: float, surf_leaf: float, use_imu_heading: bool,
+                 imu_rpy_weight: float, rotation_tolerance: float, z_tolerance: float) -> None:
         self.registration = registration
         self.graph = graph
         self.gps = gps
@@ -175,6 +175,7 @@ class MapOptimizer:
         self.keyframe_angle = keyframe_angle
         self.search_radius = search_radius
         self.keyframe_density = keyframe_density
+        self.recent_keyframe_seconds = recent_keyframe_seconds
         self.corner_leaf = corner_leaf
         self.surf_leaf = surf_leaf
         self.imu_rpy_weight = imu_rpy_weight
@@ -285,7 +286,8 @@ class MapOptimizer:
         # can be prepared right then (a keyframe stays at most one keyframe interval longer)
         stamps = self.keyframes.stamps
         idx = surrounding_keyframes(self.keyframes.positions, stamps, float(stamps[-1]),
-                                    search_radius=self.search_radius, density=self.keyframe_density)
+                                    search_radius=self.search_radius, density=self.keyframe_density,
+                                    recent_seconds=self.recent_keyframe_seconds)
         return (self.keyframes.version, tuple(idx.tolist())), idx
 
     def _build_local_map(self, parts: list) -> LocalMap:
@@ -429,6 +431,7 @@ def map_optimizer_from_params(params) -> MapOptimizer:
         keyframe_angle=params.surroundingkeyframeAddingAngleThreshold,
         search_radius=params.surroundingKeyframeSearchRadius,
         keyframe_density=params.surroundingKeyframeDensity,
+        recent_keyframe_seconds=params.surroundingKeyframeRecentSeconds,
         corner_leaf=params.mappingCornerLeafSize,
         surf_leaf=params.mappingSurfLeafSize,
         use_imu_heading=params.useImuHeadingInitialization,

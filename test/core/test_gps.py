@@ -163,3 +163,43 @@ def test_nan_no_fix_and_zero_fixes_are_ignored_and_counted():
     m = gps.add_fix(fix(2.0, lat=40.5 + 1e-4))
     assert np.all(np.isfinite(m.enu)) and abs(m.enu[1] - 11.1) < 0.1   # 1e-4 deg north
     assert gps.counts() == {"received": 9, "no_fix": 2, "invalid": 5, "valid": 2, "used": 0}
+
+
+def test_the_first_fix_is_judged_against_the_datum_not_the_gauge_prior():
+    """Before any GPS factor the marginal is LIO-SAM's 1e8 m^2 prior: a multipath fix 6 m off at
+    the start passed against it and set the map's yaw. It is now judged against the datum fix's
+    variance and the map's yaw uncertainty times the distance travelled."""
+    stamps = np.arange(1.0, 40.0, 1.0)
+    def burst(t: float) -> float:   # a reflection over the first fixes after the robot moved 5 m
+        return 6.0 if 4.0 <= t < 7.0 else 0.0
+
+    src = _source("innovation")
+    used = _drive(src, stamps, fix_offset=burst, pose_var=1e8, duration=40.0)
+    first = [d for d in src.decisions if 4.0 <= d.t < 7.0]
+    assert first and all(d.reason == "innovation" and not d.accepted for d in first)
+    assert used and used[0].t >= 7.0          # the first factor is a good fix
+    assert abs(used[0].enu[0] - SPEED * used[0].t) < 1e-6
+    # a good first fix 0.8 m off (inside datum + fix variance) is still accepted at once
+    src = _source("innovation")
+    used = _drive(src, stamps, fix_offset=lambda t: 0.8, pose_var=1e8, duration=40.0)
+    assert used and used[0].t < 7.0
+
+
+def test_a_datum_taken_after_the_track_moved_does_not_refuse_the_first_fixes():
+    """GPS that comes up 20 s (32 m) into the run: its datum is not the map's start, so the
+    first fixes cannot be judged against it; the first factor comes as soon as the 5 m rule
+    allows, as before the datum check."""
+    src = _source("innovation")
+    first = np.zeros(3)
+    kw = dict(first_keyframe_position=first, pose_position_variances=np.array([1e8, 1e8]),
+              position_covariance=np.eye(3) * 1e8, velocity=np.array([SPEED, 0.0, 0.0]))
+    for t in np.arange(1.0, 21.0):
+        assert src.factor_for(t, current_position=np.array([SPEED * t, 0, 0]), **kw) is None
+    used = []
+    for t in np.arange(20.0, 30.0):
+        src.add_fix(_fix(t, SPEED * (t - 20.0)))   # ENU from the late datum
+        m = src.factor_for(t + 0.05, current_position=np.array([SPEED * (t + 0.05), 0, 0]), **kw)
+        if m is not None:
+            used.append(m)
+    assert used and used[0].t == pytest.approx(21.0)
+    assert not any(d.reason == "innovation" for d in src.decisions)
