@@ -17,9 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .bagio import BagError
 from .config import Params, write_params_yaml
-from .pipeline import OfflinePipeline, bag_events
 from .runfolder import (
     GPS_ENU,
     KEYFRAMES,
@@ -32,10 +30,34 @@ from .runfolder import (
 )
 
 if TYPE_CHECKING:
-    from .core.map_optimization import MapOptimizer
+    from .core.map_optimization import CycleResult, MapOptimizer
+    from .pipeline import OfflinePipeline
     from .tools.run import RunConfig
 
-__all__ = ["save_mapping_results", "write_offline_run"]
+__all__ = ["mapping_cycle_row", "save_mapping_results", "write_offline_run"]
+
+
+def mapping_cycle_row(stamp: float, res: CycleResult, wall_ms: float, cpu_s: float,
+                      loop_ms: float, interval: float) -> dict[str, Any]:
+    """One line of ``mapping_cycles.jsonl`` (the node and the offline pipeline write the same)."""
+    row = {
+        "stamp": stamp, "wall_ms": round(wall_ms, 3), "cpu_ms": round(cpu_s * 1e3, 3),
+        "loop_ms": round(loop_ms, 3), "interval": interval,
+        "registration": res.registration_status, "degenerate": int(res.degenerate),
+        "guess": res.guess_source,
+        "keyframe": -1 if res.keyframe_index is None else res.keyframe_index,
+        "n_corner": res.n_corner, "n_surf": res.n_surf, "iterations": res.iterations,
+        "gps_factor": int(res.gps_factor is not None), "loop_factors": res.loop_factors,
+        "x": float(res.pose[0, 3]), "y": float(res.pose[1, 3]), "z": float(res.pose[2, 3]),
+        "innovation_m": round(res.innovation_translation, 5),
+        "innovation_rad": round(res.innovation_rotation, 6),
+    }
+    if res.covariance_ros is not None:
+        from .core.interval_policy import pose_covariance_traces
+
+        row["trPCov"], row["trOCov"] = pose_covariance_traces(res.covariance_ros)
+    row.update({f"t_{k}_ms": round(v, 3) for k, v in res.timings_ms.items()})
+    return row
 
 
 def save_mapping_results(folder: RunFolder, mapper: MapOptimizer, *, params: Params,
@@ -63,7 +85,8 @@ def save_mapping_results(folder: RunFolder, mapper: MapOptimizer, *, params: Par
         "degenerate_cycles": mapper.n_degenerate,
         "not_enough_features_cycles": mapper.n_not_enough_features,
         "gps_factors": mapper.graph.n_gps_factors, "loop_factors": mapper.graph.n_loop_factors,
-        "loop_attempts": mapper.loop.n_attempts if mapper.loop else 0,
+        # core/loop_closure.py: attempts, accepted, rejections by reason, every candidate
+        "loop_closure": mapper.loop.summary() if mapper.loop else None,
         "local_maps_prepared": mapper.n_local_maps_prepared,
         "local_maps_built_in_cycle": mapper.n_local_maps_built,
         "gps_datum_lla": gps.enu.datum if gps is not None and gps.enu else None,
@@ -88,6 +111,10 @@ def write_offline_run(cfg: RunConfig, params: Params) -> int:
     empty), with the same files the node graph leaves (the player's summary is the bag reading's;
     ``per_node`` has the one process, ``offline_pipeline``). Ctrl-C / SIGTERM stop it and keep
     what was mapped. Returns the exit code (0, 1 on a bag that cannot be read, 130 stopped)."""
+    # here, not at the top: map optimization's node imports this module for its results, and
+    # the bag reader (rosbags) costs ~0.1 s of CPU at every node start
+    from .bagio import BagError
+    from .pipeline import OfflinePipeline, bag_events, lossless_imu_period
     from .tools.run import RunEnd, write_run
 
     folder = RunFolder(cfg.out_dir)
@@ -102,7 +129,7 @@ def write_offline_run(cfg: RunConfig, params: Params) -> int:
         raise _Stop(signal.Signals(signum).name)
 
     previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    pipe = OfflinePipeline(params)
+    pipe = OfflinePipeline(params, imu_period=lossless_imu_period(cfg.bag, params))
     obs = Observations()
     samples: list[tuple[float, float, float]] = []
     wall0, cpu0 = time.monotonic(), time.process_time()

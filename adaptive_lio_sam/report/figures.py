@@ -13,10 +13,10 @@ from ..core.metrics import MetricsError, Trajectory, gps_error, trajectory_error
 from ..runfolder import RunFolder
 from .format import finite
 from .runs import POLICY_MAX_KEYS, RunRecord
-from .tables import pareto_front, present
+from .tables import present
 
 __all__ = ["plot_covariance", "plot_orientation_rate_map", "plot_intervals", "plot_sigmoid",
-           "plot_cpu", "plot_memory", "plot_error", "plot_trajectories", "plot_pareto", "colors_of",
+           "plot_cpu", "plot_memory", "plot_error", "plot_trajectories", "colors_of",
            "error_key"]
 
 # --------------------------------------------------------------------------------------------
@@ -307,33 +307,3 @@ def error_key(rows: Sequence[dict]) -> tuple[str, str]:
     if present(rows, "ate_rmse_m"):
         return "ate_rmse_m", "ATE RMSE vs ground truth (m)"
     return "gps_rmse_m", "error vs GPS, RMSE (m)"
-
-
-def plot_pareto(rows: Sequence[dict], path: Path) -> Path | None:
-    """Mapping CPU time vs error of every configuration; the Pareto-optimal ones marked."""
-    err_key, err_title = error_key(rows)
-    ok = [r for r in rows if r["status"] == "ok"]
-    front = pareto_front([r.get("mapping_cpu_s") for r in ok], [r.get(err_key) for r in ok])
-    pts = [r for r in rows if r.get("mapping_cpu_s") is not None and r.get(err_key) is not None]
-    if not pts:
-        return None
-    fig, (ax,) = _figure(width=7.5)
-    for r in pts:
-        failed = r["status"] != "ok"
-        ax.scatter(r["mapping_cpu_s"], r[err_key], marker="x" if failed else "o",
-                   color="tab:red" if failed else "tab:blue", s=40, zorder=3)
-        ax.annotate(r["label"] + (" (fail)" if failed else ""), (r["mapping_cpu_s"], r[err_key]),
-                    textcoords="offset points", xytext=(5, 4), fontsize=8)
-    best = sorted((r for r, f in zip(ok, front, strict=True) if f), key=lambda r: r["mapping_cpu_s"])
-    if best:
-        ax.step([r["mapping_cpu_s"] for r in best], [r[err_key] for r in best], where="post",
-                color="tab:green", lw=1.2, zorder=2)
-        ax.scatter([r["mapping_cpu_s"] for r in best], [r[err_key] for r in best], marker="*",
-                   s=180, color="tab:green", zorder=4, label="Pareto-optimal")
-        ax.legend(fontsize=8)
-    if any(r["status"] != "ok" for r in pts):
-        ax.set_yscale("log")
-    ax.set(xlabel="mapping CPU time (s, sum over cycles)", ylabel=err_title,
-           title="Compute vs error of every configuration")
-    ax.grid(alpha=0.3)
-    return _save(fig, path)

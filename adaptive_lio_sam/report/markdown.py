@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config import Params, flatten_params
+from ..core.static_curve import GoalCheck, goal_check
 from .figures import (
     colors_of,
     error_key,
@@ -23,11 +24,11 @@ from .figures import (
     plot_intervals,
     plot_memory,
     plot_orientation_rate_map,
-    plot_pareto,
     plot_sigmoid,
     plot_trajectories,
 )
 from .format import fmt, percent_of
+from .goal_figures import plot_interval_and_error, plot_pareto, plot_sensitivity
 from .runs import (
     LOCATION_PARAMS,
     PIPELINE_NODES,
@@ -46,9 +47,12 @@ from .runs import (
 from .tables import (
     SUMMARY_COLUMNS,
     comparison_table,
+    curve_rows,
     display_name,
+    goal_table,
     md_table,
     pareto_front,
+    sensitivity_table,
     summary_row,
     sweep_table,
 )
@@ -129,6 +133,16 @@ def _verdict(rows: Sequence[dict], baseline: dict | None) -> list[str]:
     return lines
 
 
+def _goal_json(check: GoalCheck, err_key: str) -> dict[str, Any]:
+    """summary.json's ``goal_check``: the curve, the reference and one entry per configuration."""
+    return {"error": err_key,
+            "curve": [asdict(p) for p in check.curve.points],
+            "excluded": [{"label": label, "why": why} for label, why in check.curve.excluded],
+            "reference": dict(zip(("label", "cycles"), check.reference, strict=True))
+            if check.reference else None,
+            "rows": [{**asdict(g), "goal": g.goal} for g in check.rows]}
+
+
 def build_report(out_dir: str | Path, runs: Sequence[RunRecord] | None = None, *,
                  context: dict[str, Any] | None = None,
                  bounds: FailureBounds | None = None) -> Path:
@@ -150,9 +164,15 @@ def build_report(out_dir: str | Path, runs: Sequence[RunRecord] | None = None, *
     rows = {r.label: summary_row(r, bounds, path_m=path_m, bag_end_s=bag_end_stamp(r, context))
             for r in runs}
     base_row = rows.get(baseline.label) if baseline else None
+    # the sensitivity grid (slam_evaluate --sensitivity): its runs get their own table / figure
+    grid = [p for p in context.get("sensitivity") or [] if p.get("label") in rows]
+    grid_labels = {p["label"] for p in grid if p.get("param") is not None}
+    main_runs = [r for r in runs if r.label not in grid_labels]
 
     # summary.csv / summary.json: every run
     all_rows = [rows[r.label] for r in runs]
+    err_key, err_title = error_key(all_rows)
+    check = goal_check(curve_rows(all_rows, err_key))
     with (out / "summary.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=SUMMARY_COLUMNS)
         w.writeheader()
@@ -160,7 +180,8 @@ def build_report(out_dir: str | Path, runs: Sequence[RunRecord] | None = None, *
             w.writerow({**row, "reasons": "; ".join(row["reasons"]), "notes": "; ".join(row["notes"])})
     (out / "summary.json").write_text(json.dumps(jsonable(
         {"baseline": baseline.label if baseline else None, "bounds": asdict(bounds),
-         "path_length_m": path_m, "path_length_source": path_src, "runs": all_rows}), indent=2))
+         "path_length_m": path_m, "path_length_source": path_src, "runs": all_rows,
+         "goal_check": _goal_json(check, err_key)}), indent=2))
 
     # figures
     fig_dir = out / "figures"
@@ -192,9 +213,16 @@ def build_report(out_dir: str | Path, runs: Sequence[RunRecord] | None = None, *
         ("Error by method (fig. 4.10)", plot_error(method_runs, t0, fig_dir / "fig4_10_error.png", colors)),
         ("Paths of every method (fig. 4.11)",
          plot_trajectories(method_runs, gt, fig_dir / "fig4_11_trajectories.png", colors)),
-        ("Compute vs error, Pareto-optimal configurations marked",
-         plot_pareto(all_rows, fig_dir / "pareto_compute_vs_error.png")),
+        ("Compute vs error: the static sweep as a curve, each policy as a point",
+         plot_pareto([rows[r.label] for r in main_runs], check,
+                     fig_dir / "pareto_compute_vs_error.png")),
+        ("Interval chosen along the path over the error along the path",
+         plot_interval_and_error(method_runs, gt, t0, fig_dir / "interval_and_error_along_path.png",
+                                 colors)),
     ]
+    if grid:
+        figures.append(("Sensitivity of each policy's main parameters",
+                        plot_sensitivity(rows, check, grid, fig_dir / "sensitivity.png")))
 
     # report.md
     realtime = any(r.realtime for r in runs)
@@ -216,6 +244,15 @@ def build_report(out_dir: str | Path, runs: Sequence[RunRecord] | None = None, *
                                                             + [rows[r.label] for r in sweep
                                                                if r not in method_runs],
                                                             base_row)
+    policy_labels = [r.label for r in method_runs if r.interval is None]
+    md += ["", "## Better than every fixed interval? (issue 11's goal)", ""]
+    md += [goal_table(check, policy_labels, err_title) if policy_labels
+           else "No non-static configuration compared."]
+    if grid:
+        md += ["", "## Sensitivity of the policies' parameters", "",
+               "Each policy as configured, and with one main parameter at a time changed "
+               "(slam_evaluate --sensitivity); the goal columns as above.", "",
+               sensitivity_table(check, grid, rows)]
     md += ["", "## Bag", ""] + _bag_section(context, path_m, path_src)
     if sweep:
         md += ["", "## Static interval sweep (thesis table 4.2)", "",
@@ -233,9 +270,9 @@ def build_report(out_dir: str | Path, runs: Sequence[RunRecord] | None = None, *
     md += ["", "## CPU seconds per node", "",
            "User + system CPU time of each node process over the whole run (start-up included), "
            "in every replay mode.", "",
-           md_table(["node"] + [r.label for r in runs],
-                     [[n] + [fmt(rows[r.label].get(f"cpu_s_{n}"), ".1f", missing="–") for r in runs]
-                      for n in PIPELINE_NODES])]
+           md_table(["node"] + [r.label for r in main_runs],
+                     [[n] + [fmt(rows[r.label].get(f"cpu_s_{n}"), ".1f", missing="–")
+                             for r in main_runs] for n in PIPELINE_NODES])]
     md += ["", "## When a run counts as failed", ""] + [f"- {b}" for b in bounds.describe()]
     md += [f"- path length used for the bounds: {path_m:.1f} m ({path_src})" if path_m else
            "- no path length: error bounds use their floors"]
@@ -255,12 +292,13 @@ def build_report(out_dir: str | Path, runs: Sequence[RunRecord] | None = None, *
                        f"[params_effective.yaml](runs/{r.label}/params_effective.yaml)"]
                       for r in runs]),
            "", "All rows: [summary.csv](summary.csv), [summary.json](summary.json)."]
-    differing, common = _param_differences(runs)
+    differing, common = _param_differences(main_runs)
     md += ["", "## Parameters", ""]
     if differing:
-        md += ["Parameters that differ between runs:", "",
-               md_table(["parameter"] + [r.label for r in runs],
-                         [[k] + [json.dumps(r.params.get(k)) for r in runs] for k in differing])]
+        md += ["Parameters that differ between runs"
+               + (" (the sensitivity grid's: its table's parameter column)" if grid else "") + ":", "",
+               md_table(["parameter"] + [r.label for r in main_runs],
+                         [[k] + [json.dumps(r.params.get(k)) for r in main_runs] for k in differing])]
     if common:
         md += ["", "Common to every run and different from the built-in defaults:", "",
                md_table(["parameter", "value"], [[k, json.dumps(v)] for k, v in common.items()])]

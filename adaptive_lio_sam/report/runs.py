@@ -277,7 +277,9 @@ def diagnose(run: RunRecord, bounds: FailureBounds | None = None, *,
                        f"(max({bounds.ate_floor_m:g} m, {100 * bounds.ate_path_fraction:g} % of "
                        f"{path_m or 0:.0f} m))")
     gps_m = (s.get("gps_error_m") or {}).get("rmse")
-    if gps_m is not None and gps_m > bounds.gps_bound(path_m):
+    # GPS judges the track only without ground truth: fixes with multipath (jumps of metres
+    # the reported covariance does not show) put the RMSE of a good track over the bound
+    if ate_m is None and gps_m is not None and gps_m > bounds.gps_bound(path_m):
         reasons.append(f"GPS error RMSE {gps_m:.2f} m > {bounds.gps_bound(path_m):.2f} m "
                        f"(max({bounds.gps_floor_m:g} m, {100 * bounds.gps_path_fraction:g} % of "
                        f"{path_m or 0:.0f} m))")

@@ -7,11 +7,13 @@ from typing import Any
 
 import numpy as np
 
+from ..core.static_curve import GOAL_MARGIN, GOAL_MAX_CYCLE_SHARE, GOAL_MAX_RATIO, GoalCheck
 from .format import finite, fmt, percent_of
 from .runs import PIPELINE_NODES, FailureBounds, RunRecord, diagnose, imu_resets, lost_cycles
 
 __all__ = ["SUMMARY_COLUMNS", "summary_row", "pareto_front", "md_table", "present",
-           "sweep_table", "comparison_table", "display_name", "percent_of"]
+           "sweep_table", "comparison_table", "display_name", "percent_of", "curve_rows",
+           "goal_table", "sensitivity_table"]
 
 # --------------------------------------------------------------------------------------------
 # One row per run
@@ -219,3 +221,73 @@ def comparison_table(rows: Sequence[dict], baseline: dict | None) -> str:
 
 def display_name(r: dict) -> str:
     return f"{r['interval_s']:g} s (static)" if r.get("interval_s") is not None else r["label"]
+
+
+# --------------------------------------------------------------------------------------------
+# Issue 11's goal check (core/static_curve.py) in the report
+# --------------------------------------------------------------------------------------------
+def curve_rows(rows: Sequence[dict], err_key: str = "ate_rmse_m") -> list[dict[str, Any]]:
+    """Summary rows (:func:`summary_row`, ``summary.json``'s ``runs``) as the rows of
+    :func:`adaptive_lio_sam.core.static_curve.goal_check`; ``err_key`` is the error compared."""
+    return [{"label": r["label"], "kind": "static" if r.get("interval_s") is not None else "policy",
+             "interval": r.get("interval_s"), "cycles": r.get("cycles"), "ate": r.get(err_key),
+             "status": r["status"]} for r in rows]
+
+
+def _goal_cells(g) -> list[str]:
+    if g.margin_percent is not None:
+        vs = f"{g.margin_percent:+.1f} %"
+    else:
+        vs = "no value"
+    return [fmt(g.curve_ate, ".3f", missing="–"), vs,
+            fmt(g.ratio_to_best_static, ".2f", "x", missing="–"),
+            fmt(g.cycles_percent, ".1f", " %", missing="–"),
+            "**yes**" if g.goal else "no" if g.status == "ok" else f"no ({g.status})"]
+
+
+def goal_table(check: GoalCheck, labels: Sequence[str], err_title: str = "ATE (m)") -> str:
+    """One row per configuration in ``labels`` (non-static): its cycles and error, the static
+    curve at its cycles, its margin to it, its ratio to the best static run, its cycles as a
+    share of the shortest static interval's and whether issue 11's goal holds."""
+    ref = f"% of {check.reference[0]} cycles" if check.reference else "% of static cycles"
+    header = ["configuration", "cycles", err_title, "static curve at its cycles",
+              "vs curve", "x best static", ref, "goal"]
+    by_label = {g.label: g for g in check.rows}
+    body, notes = [], []
+    for label in labels:
+        g = by_label.get(label)
+        if g is None:
+            continue
+        body.append([label, fmt(g.cycles, "d", missing="–"), fmt(g.ate, ".3f", missing="–"),
+                     *_goal_cells(g)])
+        notes += [f"{label}: {n}" for n in g.notes]
+    c = check.curve
+    lines = [md_table(header, body), "",
+             f"Goal: at least {100 * GOAL_MARGIN:g} % below the static curve, at most "
+             f"{GOAL_MAX_RATIO:g}x the best static error"
+             + (f" ({c.best.label}, {c.best.ate:.3f})" if c.best else "")
+             + f", at most {100 * GOAL_MAX_CYCLE_SHARE:g} % of the shortest interval's cycles. "
+             "Curve points: " + (", ".join(f"{p.label} ({p.cycles} cycles, {p.ate:.3f})"
+                                           for p in c.points) or "none") + "."]
+    lines += [f"Not a point of the curve: {label} ({why})." for label, why in c.excluded]
+    lines += [f"{n}." for n in notes]
+    return "\n".join(lines[:2]) + "\n" + "  \n".join(lines[2:])
+
+
+def sensitivity_table(check: GoalCheck, points: Sequence[dict], rows: dict[str, dict]) -> str:
+    """The sensitivity grid: one row per point (``policy``, ``param``, ``value``, ``label``;
+    the policy's own run with ``param`` None), with the goal check's columns."""
+    by_label = {g.label: g for g in check.rows}
+    body = []
+    for p in points:
+        g, r = by_label.get(p["label"]), rows.get(p["label"])
+        if g is None or r is None:
+            continue
+        body.append([p["policy"], p.get("param") or "(as configured)",
+                     "" if p.get("value") is None else f"{p['value']:g}" if isinstance(
+                         p["value"], float) else str(p["value"]),
+                     fmt(g.cycles, "d", missing="–"), fmt(g.ate, ".3f", missing="–"),
+                     r["status"], *_goal_cells(g)])
+    return md_table(["policy", "parameter", "value", "cycles", "error (m)", "status",
+                     "static curve at its cycles", "vs curve", "x best static",
+                     "% of shortest interval's cycles", "goal"], body)

@@ -1,5 +1,6 @@
-"""slam_evaluate's plan: the configurations to run (policy specs and the static sweep), and
-whether a finished run folder can be reused for one of them."""
+"""slam_evaluate's plan: the configurations to run (policy specs, the static sweep and the
+sensitivity grid), the bag's summary, and whether a finished run folder can be reused for one
+of them."""
 from __future__ import annotations
 
 import math
@@ -12,6 +13,7 @@ from ..config import (
     Params,
     default_config_dir,
     flatten_params,
+    load_params,
     params_from_flat,
     read_param_yaml,
 )
@@ -19,10 +21,21 @@ from ..report import run_label
 from ..runfolder import RunFolder, RunFolderError
 
 __all__ = ["EvaluateError", "RunSpec", "parse_policies", "parse_sweep", "plan_runs", "finished",
-           "reuse_conflict"]
+           "reuse_conflict", "bag_context", "parse_grid", "plan_sensitivity", "SENSITIVITY_GRID",
+           "SENSITIVITY_FACTORS"]
 
 # the parameters that only say where a run folder is: never a reason to redo a run
 _LOCATION_PARAMS = ("savePCD", "savePCDDirectory")
+# --sensitivity: each policy type's main parameters (README "Interval policies"), changed one at
+# a time from the policy's file: numbers to SENSITIVITY_FACTORS times their value there, words
+# to the listed alternatives
+SENSITIVITY_FACTORS = (0.5, 2.0)
+SENSITIVITY_GRID: dict[str, dict[str, tuple[str, ...] | None]] = {
+    "threshold": {"long_interval": None, "combine": ("or", "and")},
+    "adaptive": {"alpha": None, "beta": None, "max_interval": None},
+    "budget": {"cpu_share": None, "window": None},
+    "innovation": {"translation_tolerance": None, "rotation_tolerance": None, "max_interval": None},
+}
 
 
 class EvaluateError(ValueError):
@@ -113,10 +126,116 @@ def plan_runs(sweep: Sequence[float], policies: Sequence[tuple[str, float | None
 
 
 # --------------------------------------------------------------------------------------------
-# Reuse of finished runs
+# The sensitivity grid
+# --------------------------------------------------------------------------------------------
+def parse_grid(items: Sequence[str]) -> dict[tuple[str, str], list[str]]:
+    """``["budget.cpu_share=0.15,0.6"]`` -> ``{("budget", "cpu_share"): ["0.15", "0.6"]}``."""
+    out: dict[tuple[str, str], list[str]] = {}
+    for item in items:
+        name, sep, values = item.partition("=")
+        policy, dot, param = name.strip().partition(".")
+        vals = [v.strip() for v in values.split(",") if v.strip()]
+        if not sep or not dot or not policy or not param or not vals:
+            raise EvaluateError(f"--grid {item!r}: expected POLICY.PARAM=V1,V2 (e.g. "
+                                "budget.cpu_share=0.15,0.6)")
+        out.setdefault((policy, param), []).extend(vals)
+    return out
+
+
+def _grid_values(base: object, given: Sequence[str] | None,
+                 alternatives: tuple[str, ...] | None) -> list[object]:
+    if given is not None:
+        kind = type(base) if isinstance(base, (int, float, str)) and not isinstance(base, bool) else str
+        try:
+            return [kind(float(v)) if kind is int else kind(v) for v in given]
+        except ValueError:
+            raise EvaluateError(f"--grid value {given!r}: not a {kind.__name__}") from None
+    if alternatives is not None:
+        return list(alternatives)
+    if isinstance(base, bool) or not isinstance(base, (int, float)):
+        return []
+    return [max(1, round(base * f)) if isinstance(base, int) else base * f
+            for f in SENSITIVITY_FACTORS]
+
+
+def plan_sensitivity(policies: Sequence[tuple[str, float | None]], param_files: Sequence[Path],
+                     overrides: Sequence[str], grid: Sequence[str] = (),
+                     policy_dir: Path | None = None
+                     ) -> tuple[list[RunSpec], list[dict], list[str]]:
+    """The sensitivity runs of every non-static policy in ``policies``: each main parameter of
+    its type (:data:`SENSITIVITY_GRID`; ``grid`` items ``POLICY.PARAM=V1,V2`` replace it) set
+    to each other value, one parameter at a time. Returns ``(runs, points, notes)``: ``points``
+    label every grid point (``policy``, ``param``, ``value``; the policy's own run with
+    ``param`` None), ``notes`` the values the policy's validation refused (skipped)."""
+    policy_dir = policy_dir or _policy_dir()
+    chosen = parse_grid(grid)
+    names = [p for p, _ in policies if p != "static"]
+    for policy, param in chosen:
+        if policy not in names:
+            raise EvaluateError(f"--grid {policy}.{param}: {policy} is not among --policies "
+                                f"({', '.join(names) or 'no non-static policy'})")
+    runs: list[RunSpec] = []
+    points: list[dict] = []
+    notes: list[str] = []
+    for name in dict.fromkeys(names):
+        if chosen and not any(p == name for p, _ in chosen):
+            continue
+        files = tuple(param_files) + (policy_dir / f"{name}.yaml",)
+        try:
+            params = load_params(files, overrides)
+        except ConfigError as exc:
+            raise EvaluateError(f"{name}: {exc}") from None
+        kind = params.interval_policy.type
+        flat = flatten_params(params)
+        wanted = {param: None for p, param in chosen if p == name} if chosen else \
+            dict(SENSITIVITY_GRID.get(kind, {}))
+        points.append({"label": run_label(name), "policy": name, "param": None, "value": None})
+        for param, alternatives in wanted.items():
+            key = f"interval_policy.{kind}.{param}"
+            if key not in flat:
+                known = sorted(k.rsplit(".", 1)[1] for k in flat
+                               if k.startswith(f"interval_policy.{kind}."))
+                raise EvaluateError(f"--grid {name}.{param}: the {kind} policy has no parameter "
+                                    f"{param!r}; its parameters: {', '.join(known)}")
+            base = flat[key]
+            for value in _grid_values(base, chosen.get((name, param)), alternatives):
+                if value == base:
+                    continue           # the policy's own run
+                text = f"{value:g}" if isinstance(value, float) else str(value)
+                label = f"{name}.{param}={text}"
+                extra = (f"{key}:={value!r}" if not isinstance(value, str) else f"{key}:={value}",)
+                try:
+                    load_params(files, tuple(overrides) + extra)
+                except ConfigError as exc:
+                    notes.append(f"{label} skipped: {exc}")
+                    continue
+                runs.append(RunSpec(label, name, None, files, tuple(overrides) + extra))
+                points.append({"label": label, "policy": name, "param": param, "value": value})
+    return runs, points, notes
+
+
+# --------------------------------------------------------------------------------------------
+# The bag and the reuse of finished runs
 # --------------------------------------------------------------------------------------------
 def _comparable(values: dict) -> dict:
     return {k: v for k, v in values.items() if k not in _LOCATION_PARAMS}
+
+
+def bag_context(bag: Path) -> dict:
+    """The bag's summary for evaluation.json (storage, span, topics with their rates)."""
+    from ..bagio import BagError, read_info
+
+    try:
+        info = read_info(bag)
+    except BagError as exc:
+        raise EvaluateError(str(exc)) from None
+    dur = info.duration_s
+    return {"path": str(bag), "storage": info.storage, "duration_s": dur,
+            "start_s": info.start_ns * 1e-9, "end_s": info.end_ns * 1e-9,
+            "message_count": info.message_count,
+            "topics": [{"name": t.name, "type": t.msgtype, "count": t.count,
+                        "rate_hz": t.count / dur if dur > 0 else None}
+                       for t in sorted(info.topics.values(), key=lambda t: t.name)]}
 
 
 def finished(run_dir: Path) -> bool:

@@ -226,6 +226,9 @@ def print_summary(metrics: dict, run_dir: Path) -> None:
     if div.get("track_lost"):
         lines.append(f"TRACK LOST at {div['lost_at']:.3f} ({div['lost_after_s']:.1f} s into the run): "
                      f"{div['evidence']}")
+    weak = [e for e in div.get("events") or [] if e.get("rule") == "weak_geometry"]
+    if weak:
+        lines.append(f"weak geometry: {len(weak)} stretch(es), the first {weak[0]['evidence']}")
     if s.get("real_time_factor"):
         lines.append(f"replay: {fmt(s['real_time_factor'], '.2f')}x real time "
                      f"({'lossless' if s['lossless'] else 'real-time mode'})")

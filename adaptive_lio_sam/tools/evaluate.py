@@ -3,7 +3,7 @@
     slam_evaluate BAG [--params YAML ...] [-p name:=value ...]
                   [--policies static:0.1,static:2.0,threshold,adaptive,budget]
                   [--sweep 0.1,0.3,0.5,1,1.5,2,2.2] [--out DIR] [--realtime] [--rate R]
-                  [--force] [--keep-maps] [--jobs N] [--offline]
+                  [--force] [--keep-maps] [--jobs N] [--offline] [--sensitivity] [--grid P.K=V,V]
 
 Runs the whole ROS pipeline (slam_run's :func:`run_pipeline`) once per configuration: every
 interval of the static sweep (thesis table 4.2) and every policy spec (table 4.3). A spec
@@ -13,7 +13,8 @@ interval of the static sweep (thesis table 4.2) and every policy spec (table 4.3
 after the user's files automatically. Replay is lossless by default (no scan dropped, results
 independent of machine load); ``--realtime`` is the thesis' setting. ``--jobs N`` runs N
 configurations at once, each in its own slam_run process and ROS_DOMAIN_ID; ``--offline`` runs
-each in the offline pipeline (:mod:`adaptive_lio_sam.runner.evaluate_jobs`).
+each in the offline pipeline (:mod:`adaptive_lio_sam.runner.evaluate_jobs`); ``--sensitivity``
+adds each policy's main parameters at half and twice their value, one at a time.
 
 Each run goes to ``<out>/runs/<label>/``; a run whose metrics.json exists is reused, so an
 interrupted evaluation resumes when the same command is run again (``--force`` redoes every
@@ -58,10 +59,12 @@ from ..runner.evaluate_jobs import cores_shared, domain_ids, record_run, run_par
 from ..runner.evaluate_plan import (
     EvaluateError,
     RunSpec,
+    bag_context,
     finished,
     parse_policies,
     parse_sweep,
     plan_runs,
+    plan_sensitivity,
     reuse_conflict,
 )
 
@@ -130,22 +133,6 @@ def _result_text(run_dir: Path, context: dict) -> tuple[str, float | None]:
 # --------------------------------------------------------------------------------------------
 # The evaluation
 # --------------------------------------------------------------------------------------------
-def _bag_context(bag: Path) -> dict:
-    from ..bagio import BagError, read_info
-
-    try:
-        info = read_info(bag)
-    except BagError as exc:
-        raise EvaluateError(str(exc)) from None
-    dur = info.duration_s
-    return {"path": str(bag), "storage": info.storage, "duration_s": dur,
-            "start_s": info.start_ns * 1e-9, "end_s": info.end_ns * 1e-9,
-            "message_count": info.message_count,
-            "topics": [{"name": t.name, "type": t.msgtype, "count": t.count,
-                        "rate_hz": t.count / dur if dur > 0 else None}
-                       for t in sorted(info.topics.values(), key=lambda t: t.name)]}
-
-
 def run_one(r: RunSpec, run_dir: Path, bag: Path, params: Params, *, realtime: bool, rate: float,
             has_gps: bool, keep_maps: bool) -> tuple[int, float]:
     """One configuration into ``run_dir`` (emptied first) with slam_run's :func:`run_pipeline`,
@@ -174,12 +161,14 @@ def evaluate(bag: Path, out: Path, *, param_files: Sequence[Path] = (),
              overrides: Sequence[str] = (), policies: str = DEFAULT_POLICIES,
              sweep: str = DEFAULT_SWEEP, realtime: bool = False, rate: float = 1.0,
              force: bool = False, keep_maps: bool = False, command: Sequence[str] = (),
-             stream: TextIO | None = None, jobs: int = 1, offline: bool = False) -> int:
+             stream: TextIO | None = None, jobs: int = 1, offline: bool = False,
+             sensitivity: bool = False, grid: Sequence[str] = ()) -> int:
     """Run every configuration (reusing finished runs) and write the report; returns the exit
     code (0; 1 when a run could not run at all; 130 when interrupted). Bad input raises
     :class:`EvaluateError` before anything runs. ``jobs`` runs that many configurations at once
     (each in its own slam_run process and ROS_DOMAIN_ID); ``offline`` runs each in the offline
-    pipeline (``slam_run --offline``: one process, no DDS)."""
+    pipeline (``slam_run --offline``: one process, no DDS). ``sensitivity`` (or ``grid`` items
+    ``POLICY.PARAM=V1,V2``) adds each policy's parameter grid (runner.evaluate_plan)."""
     from .run import check_bag_topics, find_ground_truth
 
     stream = stream or sys.stdout
@@ -214,13 +203,17 @@ def evaluate(bag: Path, out: Path, *, param_files: Sequence[Path] = (),
     if bag.is_dir() and (bag / SIM_PARAMS).is_file():
         layered.append(bag / SIM_PARAMS)
     runs, sweep_labels, policy_labels = plan_runs(intervals, specs, files + layered, overrides)
+    grid_points, grid_notes = [], []
+    if sensitivity or grid:
+        grid_runs, grid_points, grid_notes = plan_sensitivity(specs, files + layered, overrides, grid)
+        runs += [r for r in grid_runs if r.label not in {x.label for x in runs}]
     params: dict[str, Params] = {}
     for r in runs:
         try:
             params[r.label] = load_params(r.param_files, r.overrides)
         except ConfigError as exc:
             raise EvaluateError(f"{r.label}: {exc}") from None
-    context_bag = _bag_context(bag)
+    context_bag = bag_context(bag)
     has_gps = True
     for p in {(p.pointCloudTopic, p.imuTopic, p.gpsTopic): p for p in params.values()}.values():
         try:
@@ -257,6 +250,7 @@ def evaluate(bag: Path, out: Path, *, param_files: Sequence[Path] = (),
         "sweep": sweep_labels, "policies": policy_labels, "baseline": baseline,
         "layered_params": [str(p) for p in layered], "machine": machine_info(),
         "jobs": int(jobs), "pipeline": "offline" if offline else "node graph",
+        "sensitivity": grid_points,
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / CONTEXT_FILE).write_text(json.dumps(context, indent=2))
@@ -269,6 +263,8 @@ def evaluate(bag: Path, out: Path, *, param_files: Sequence[Path] = (),
             + ", ".join(str(f) for f in files))
     say(f"{PROG}: " + (f"ground truth {gt}" if gt else "no ground truth beside the bag: errors are vs GPS")
         + ("" if has_gps else "; the bag has no GPS topic: no error vs GPS"))
+    for n in grid_notes:
+        say(f"{PROG}: sensitivity: {n}")
 
     # ratio of wall time to bag time, from finished runs (a first guess before any)
     walls = [w for w in (_result_text(runs_dir / r.label, context)[1] for r in reused) if w]
@@ -366,6 +362,11 @@ def build_arg_parser() -> argparse.ArgumentParser:
     ap.add_argument("--offline", action="store_true",
                     help="run each configuration in the offline pipeline (slam_run --offline: one "
                          "process, no DDS, deterministic)")
+    ap.add_argument("--sensitivity", action="store_true",
+                    help="also run each policy's main parameters at half and twice their value, "
+                         "one at a time (a figure and a table in the report)")
+    ap.add_argument("--grid", action="append", default=[], metavar="POLICY.PARAM=V1,V2",
+                    help="a sensitivity grid of your own instead (repeatable; implies --sensitivity)")
     ap.add_argument("--keep-maps", action="store_true",
                     help="keep each run's PCD maps (deleted by default: the report does not use them)")
     return ap
@@ -385,6 +386,7 @@ def main(argv: list[str] | None = None) -> int:
                         policies=args.policies, sweep=args.sweep, realtime=args.realtime,
                         rate=args.rate if args.rate is not None else 1.0, force=args.force,
                         keep_maps=args.keep_maps, jobs=args.jobs, offline=args.offline,
+                        sensitivity=args.sensitivity, grid=args.grid,
                         command=[PROG, *(sys.argv[1:] if argv is None else argv)])
     except EvaluateError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)

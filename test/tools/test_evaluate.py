@@ -1,5 +1,6 @@
 """slam_evaluate end to end on the tiny synthetic bag (two real lossless pipeline runs, static
-0.1 s and 2.0 s), resuming, and its answers to bad input."""
+0.1 s and 2.0 s; four offline runs with a sensitivity grid point), resuming, the sensitivity
+grid's plan, and its answers to bad input."""
 from __future__ import annotations
 
 import json
@@ -12,8 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from adaptive_lio_sam.config import default_config_dir
 from adaptive_lio_sam.report import build_report
-from adaptive_lio_sam.runner.evaluate_plan import finished
+from adaptive_lio_sam.runner.evaluate_plan import finished, plan_sensitivity
 from adaptive_lio_sam.tools.evaluate import main, parse_policies, parse_sweep, plan_runs
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -140,6 +142,40 @@ def test_a_forced_divergence_is_reported_as_fail(evaluation, tmp_path: Path) -> 
     assert "ATE RMSE 50.00 m > 1.00 m" in note     # a 4 m path: the 1 m floor applies
 
 
+@pytest.fixture(scope="module")
+def sensitivity(tiny_bag, tmp_path_factory):
+    """Offline: the sweep 0.1 / 2 s, the budget policy and one grid point of it (4 runs)."""
+    out = tmp_path_factory.mktemp("sensitivity")
+    proc = slam_evaluate(tiny_bag.path, out, "--offline", "--policies", "static:0.1,budget",
+                         "--sweep", "0.1,2", "--grid", "budget.cpu_share=0.05")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out, proc
+
+
+@pytest.mark.slow
+def test_sensitivity_runs_the_grid_and_reports_it(sensitivity) -> None:
+    out, proc = sensitivity
+    progress = [ln for ln in proc.stdout.splitlines() if ln.startswith("[")]
+    assert len(progress) == 4 and any(" budget.cpu_share=0.05 " in ln for ln in progress)
+    context = json.loads((out / "evaluation.json").read_text())
+    assert [(p["label"], p["param"], p["value"]) for p in context["sensitivity"]] == [
+        ("budget", None, None), ("budget.cpu_share=0.05", "cpu_share", 0.05)]
+    grid_run = out / "runs" / "budget.cpu_share=0.05"
+    assert "cpu_share: 0.05" in (grid_run / "params_effective.yaml").read_text()
+    rows = {r["label"]: r for r in json.loads((out / "summary.json").read_text())["runs"]}
+    # a sixth of the CPU share can only map less often
+    assert rows["budget.cpu_share=0.05"]["cycles"] <= rows["budget"]["cycles"]
+    goal = {g["label"]: g for g in json.loads((out / "summary.json").read_text())["goal_check"]["rows"]}
+    assert set(goal) == {"budget", "budget.cpu_share=0.05"}
+    text = (out / "report.md").read_text()
+    table = text.split("## Sensitivity of the policies' parameters")[1].split("\n## ")[0]
+    assert f"| budget | cpu_share | 0.05 | {rows['budget.cpu_share=0.05']['cycles']} |" in table
+    for name in ("sensitivity.png", "pareto_compute_vs_error.png",
+                 "interval_and_error_along_path.png"):
+        data = (out / "figures" / name).read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 10_000, name
+
+
 # ------------------------------------------------------------------------------ no ROS
 def test_plan_runs_deduplicates_and_layers_the_policy_files(tmp_path: Path) -> None:
     runs, sweep, policies = plan_runs(parse_sweep("2,0.1"), parse_policies(
@@ -150,6 +186,35 @@ def test_plan_runs_deduplicates_and_layers_the_policy_files(tmp_path: Path) -> N
     assert adaptive.param_files[0] == tmp_path / "user.yaml"
     assert adaptive.param_files[-1].name == "adaptive.yaml" and adaptive.overrides == ("N_SCAN:=32",)
     assert runs[1].overrides[-2:] == ("interval_policy.type:=static", "mappingProcessInterval:=2.0")
+
+
+def test_the_sensitivity_grid_halves_and_doubles_each_main_parameter(tmp_path: Path) -> None:
+    """Each main parameter at half and twice its value in the policy's file (budget.yaml:
+    cpu_share 0.3, window 20), one at a time; the policy's own run is the grid's centre."""
+    (tmp_path / "user.yaml").write_text("/**:\n  ros__parameters:\n    N_SCAN: 16\n")
+    runs, points, notes = plan_sensitivity(parse_policies("static:0.1,budget"),
+                                           [tmp_path / "user.yaml"], ["N_SCAN:=32"])
+    assert [r.label for r in runs] == ["budget.cpu_share=0.15", "budget.cpu_share=0.6",
+                                       "budget.window=10", "budget.window=40"]
+    assert runs[0].overrides == ("N_SCAN:=32", "interval_policy.budget.cpu_share:=0.15")
+    assert runs[3].overrides[-1] == "interval_policy.budget.window:=40"
+    assert runs[0].param_files == (tmp_path / "user.yaml", default_config_dir() / "policies" / "budget.yaml")
+    assert all(r.policy == "budget" and r.interval is None for r in runs)
+    assert points[0] == {"label": "budget", "policy": "budget", "param": None, "value": None}
+    assert [p["value"] for p in points[1:]] == [0.15, 0.6, 10, 40] and notes == []
+
+
+def test_a_grid_of_your_own_and_values_the_policy_refuses(tmp_path: Path) -> None:
+    runs, points, notes = plan_sensitivity(
+        parse_policies("budget,recommended"), [], [],
+        grid=["budget.cpu_share=0.3,0.1,1.5", "recommended.max_interval=2"])
+    # 0.3 is the file's value (the policy's own run); 1.5 is outside (0, 1]: skipped with the
+    # core's own words
+    assert [r.label for r in runs] == ["budget.cpu_share=0.1", "recommended.max_interval=2"]
+    assert runs[1].overrides == ("interval_policy.innovation.max_interval:=2.0",)
+    assert len(notes) == 1 and notes[0].startswith("budget.cpu_share=1.5 skipped: ")
+    assert "cpu_share = 1.5: must be in (0, 1]" in notes[0]
+    assert [p["label"] for p in points if p["param"] is None] == ["budget", "recommended"]
 
 
 def test_interrupted_or_missing_runs_are_redone(tmp_path: Path) -> None:
@@ -173,6 +238,11 @@ def test_interrupted_or_missing_runs_are_redone(tmp_path: Path) -> None:
     (["{bag}", "--sweep", "0.1,abc"], "sweep interval 'abc' is not a number"),
     (["{bag}", "--rate", "2"], "--rate sets the real-time replay speed"),
     (["{bag}", "-p", "interval_policy.type:=adaptive"], "remove this override"),
+    (["{bag}", "--grid", "adaptive"], "expected POLICY.PARAM=V1,V2"),
+    (["{bag}", "--policies", "static:0.1", "--grid", "budget.cpu_share=0.1"],
+     "budget is not among --policies (no non-static policy)"),
+    (["{bag}", "--policies", "budget", "--grid", "budget.nope=1"],
+     "the budget policy has no parameter 'nope'; its parameters: cpu_share, window, wrapped"),
 ])
 def test_bad_input_is_one_clear_line_and_exit_2(tmp_path: Path, capsys, args, message) -> None:
     argv = [a.format(missing=tmp_path / "nope", bag=tmp_path) for a in args]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 
 from adaptive_lio_sam.config import params_from_flat, write_params_yaml
 from adaptive_lio_sam.core.metrics import Trajectory, write_tum
+from adaptive_lio_sam.core.static_curve import goal_check
 from adaptive_lio_sam.report import (
     FailureBounds,
     ReportError,
@@ -24,6 +26,7 @@ from adaptive_lio_sam.report import (
     sweep_table,
 )
 from adaptive_lio_sam.report.format import percent_of
+from adaptive_lio_sam.report.tables import curve_rows, goal_table
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 T0 = 1_700_000_000.0
@@ -35,10 +38,11 @@ def fake_run(root: Path, label: str, *, policy: str = "static", interval: float 
              path_m: float = 100.0, rss_mb: float = 300.0, realtime: bool = False,
              cpu_max: float = 55.0, exit_codes: dict | None = None, resets: int = 0,
              lost: int = 0, stop_after_s: float | None = None, write_metrics: bool = True,
-             rpe: tuple[float, float] | None = None) -> Path:
+             rpe: tuple[float, float] | None = None, wobble: float = 0.0) -> Path:
     """A run folder as slam_run writes it, with chosen numbers. Cycles run every ``interval``
     over ``bag_s`` (or only until ``stop_after_s``); the first ``lost`` cycles had too few
-    correspondences; the path is a circle of circumference ``path_m``."""
+    correspondences; the path is a circle of circumference ``path_m`` (its radius varying by
+    ``wobble`` m, 7 times per lap: an error against :func:`ground_truth_circle`)."""
     run = root / "runs" / label
     (run / "logs").mkdir(parents=True)
     flat = {"interval_policy.type": policy}
@@ -49,7 +53,7 @@ def fake_run(root: Path, label: str, *, policy: str = "static", interval: float 
     n = cycles if cycles is not None else int(round(span / interval))
     stamps = T0 + np.arange(n) * (span / n)
     angle = 2 * np.pi * (stamps - T0) / bag_s
-    radius = path_m / (2 * np.pi)
+    radius = path_m / (2 * np.pi) + wobble * np.sin(7 * angle)
     xyz = np.column_stack([radius * np.cos(angle), radius * np.sin(angle), 0 * angle])
     rows = []
     for i, (t, p) in enumerate(zip(stamps, xyz, strict=True)):
@@ -100,6 +104,17 @@ def fake_run(root: Path, label: str, *, policy: str = "static", interval: float 
     }
     (run / "metrics.json").write_text(json.dumps(metrics))
     return run
+
+
+def ground_truth_circle(root: Path, bag_s: float = 60.0, path_m: float = 100.0) -> Path:
+    """The exact circle of :func:`fake_run` at 100 Hz, as a TUM file."""
+    stamps = T0 + np.arange(int(bag_s * 100) + 1) * 0.01
+    angle = 2 * np.pi * (stamps - T0) / bag_s
+    r = path_m / (2 * np.pi)
+    path = root / "ground_truth.tum"
+    write_tum(Trajectory.from_positions(stamps, np.column_stack(
+        [r * np.cos(angle), r * np.sin(angle), 0 * angle])), path)
+    return path
 
 
 def row_of(root: Path, label: str, **kw) -> dict:
@@ -188,7 +203,7 @@ def test_sweep_table_sorted_by_interval_with_a_failed_column(tmp_path: Path) -> 
     # poses for 20 s of a 60 s bag (the last at 19.9 s): 40.1 s without a pose > 10 s
     (dict(stop_after_s=20.0), "stopped producing poses: none for 40.1 s"),
     # GPS bound: max(5 m, 2 % of 100 m) = 5 m
-    (dict(gps=12.0), "GPS error RMSE 12.00 m > 5.00 m"),
+    (dict(gps=12.0, ate=None), "GPS error RMSE 12.00 m > 5.00 m"),
     (dict(ate=2.5), "ATE RMSE 2.50 m > 2.00 m"),
     (dict(write_metrics=False), "the pipeline wrote no metrics"),
 ])
@@ -206,6 +221,7 @@ def test_a_diverged_run_fails_with_its_reason(tmp_path: Path, kwargs: dict, reas
     dict(resets=2),           # one or two resets are tolerated
     dict(lost=100),           # 100 of 600 = 17 %
     dict(stop_after_s=55.0),  # the last 5 s without a pose: under 10 s
+    dict(gps=12.0),           # GPS with multipath far off, but the ground truth says the track is good
     dict(exit_codes={"map_optimization": -2, "interval_policy": 130}),   # stopped by SIGINT
 ])
 def test_a_healthy_run_is_ok(tmp_path: Path, kwargs: dict) -> None:
@@ -260,7 +276,8 @@ def test_build_report_writes_tables_figures_and_summaries(tmp_path: Path) -> Non
     assert figures == sorted([
         "fig4_2_trPCov.png", "fig4_3_trOCov.png", "fig4_4_trOCov_rate_map.png",
         "fig4_5_4_7_interval.png", "fig4_6_sigmoid.png", "fig4_8_cpu.png", "fig4_9_memory.png",
-        "fig4_10_error.png", "fig4_11_trajectories.png", "pareto_compute_vs_error.png"])
+        "fig4_10_error.png", "fig4_11_trajectories.png", "pareto_compute_vs_error.png",
+        "interval_and_error_along_path.png"])
     for name in figures:
         data = (tmp_path / "figures" / name).read_bytes()
         assert data.startswith(PNG_MAGIC) and len(data) > 10_000, name
@@ -277,3 +294,88 @@ def test_build_report_writes_tables_figures_and_summaries(tmp_path: Path) -> Non
 def test_build_report_without_runs_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ReportError, match="no runs/ folder"):
         build_report(tmp_path)
+
+
+# ------------------------------------------------------------------------------ issue 11's goal
+PARK = (("static_0.1s", 0.1, 898, 0.056), ("static_0.5s", 0.5, 180, 0.064),
+        ("static_1s", 1.0, 90, 0.074), ("static_2s", 2.0, 45, 0.106))
+
+
+def park_runs(root: Path, **policies: tuple[int, float]) -> None:
+    """Issue 11's park table (90 s, 135 m) as run folders, with the given policies' cycles/ATE."""
+    for label, interval, n, ate in PARK:
+        fake_run(root, label, interval=interval, cycles=n, ate=ate, bag_s=90.0, path_m=135.0)
+    for label, (n, ate) in policies.items():
+        policy = {"recommended": "innovation"}.get(label, label.split(".")[0])
+        fake_run(root, label, policy=policy, cycles=n, ate=ate, bag_s=90.0, path_m=135.0)
+
+
+def test_the_goal_table_and_summary_json(tmp_path: Path) -> None:
+    # budget 235 cycles: curve 0.0626728 m between 0.5 s and 0.1 s (test_static_curve.py)
+    park_runs(tmp_path, budget=(235, 0.059), recommended=(150, 0.050))
+    fake_run(tmp_path, "static_2.2s", interval=2.2, cycles=41, ate=30.0, bag_s=90.0, path_m=135.0)
+    text = build_report(tmp_path).read_text()
+    goal = text.split("(issue 11's goal)")[1].split("\n## ")[0]
+    assert "| budget | 235 | 0.059 | 0.063 | -5.9 % | 1.05x | 26.2 % | no |" in goal
+    # 150 cycles: curve 0.0666303 m, 24.96 % below, 0.89x the best static, 16.7 % of 898
+    assert "| recommended | 150 | 0.050 | 0.067 | -25.0 % | 0.89x | 16.7 % | **yes** |" in goal
+    summary = json.loads((tmp_path / "summary.json").read_text())["goal_check"]
+    assert [p["label"] for p in summary["curve"]] == ["static_2s", "static_1s", "static_0.5s",
+                                                       "static_0.1s"]
+    assert summary["reference"] == {"label": "static_0.1s", "cycles": 898}
+    rows = {r["label"]: r for r in summary["rows"]}
+    assert rows["budget"]["margin_percent"] == pytest.approx(-5.860, abs=1e-3)
+    assert (rows["budget"]["goal"], rows["recommended"]["goal"]) == (False, True)
+
+
+def test_a_lost_static_run_is_said_in_the_goal_table(tmp_path: Path) -> None:
+    park_runs(tmp_path, budget=(97, 0.05))
+    shutil.rmtree(tmp_path / "runs" / "static_2s")
+    fake_run(tmp_path, "static_2s", interval=2.0, cycles=45, ate=150.7, bag_s=90.0, path_m=135.0)
+    rows = [row_of(tmp_path, label) for label in (*(p[0] for p in PARK), "budget")]
+    assert rows[3]["status"] == "fail"      # 150.7 m > max(1 m, 2 % of 135 m)
+    text = goal_table(goal_check(curve_rows(rows)), ["budget"])
+    assert "Not a point of the curve: static_2s (status fail: a run that failed is no point)." in text
+    # 97 cycles are now between 1 s (90) and 0.5 s (180)
+    assert "| budget | 97 | 0.050 | 0.073 |" in text
+
+
+def test_the_sensitivity_table_and_figure(tmp_path: Path) -> None:
+    park_runs(tmp_path, budget=(235, 0.059), **{"budget.cpu_share=0.15": (120, 0.080),
+                                              "budget.cpu_share=0.6": (400, 0.055)})
+    grid = [{"label": "budget", "policy": "budget", "param": None, "value": None},
+            {"label": "budget.cpu_share=0.15", "policy": "budget", "param": "cpu_share", "value": 0.15},
+            {"label": "budget.cpu_share=0.6", "policy": "budget", "param": "cpu_share", "value": 0.6}]
+    context = {"sweep": [p[0] for p in PARK], "policies": ["static_0.1s", "budget"],
+               "baseline": "static_0.1s", "sensitivity": grid}
+    text = build_report(tmp_path, context=context).read_text()
+    table = text.split("## Sensitivity of the policies' parameters")[1].split("\n## ")[0]
+    # 120 cycles between 90 (0.074) and 180 (0.064): curve 0.074 - 0.010 ln(120/90)/ln 2 = 0.06985
+    assert "| budget | cpu_share | 0.15 | 120 | 0.080 | ok | 0.070 | +14.5 % | 1.43x | 13.4 % | no |" \
+        in table
+    assert "| budget | (as configured) |  | 235 | 0.059 | ok | 0.063 | -5.9 % |" in table
+    data = (tmp_path / "figures" / "sensitivity.png").read_bytes()
+    assert data.startswith(PNG_MAGIC) and len(data) > 10_000
+    # the grid's runs are not columns of the policy comparison or of the CPU table
+    cpu = text.split("## CPU seconds per node")[1].split("\n## ")[0]
+    assert "cpu_share" not in cpu and "cpu_share" not in text.split("(thesis table 4.3)")[1][:400]
+
+
+def test_the_error_along_the_path_is_after_the_ate_alignment(tmp_path: Path) -> None:
+    """A run that is the ground truth moved by 5 m and turned by 0.3 rad has no error after the
+    SE(3) alignment the ATE uses; the distance axis is the ground truth's travelled distance."""
+    from adaptive_lio_sam.core.geometry import make_pose
+    from adaptive_lio_sam.core.metrics import read_tum
+    from adaptive_lio_sam.report.goal_figures import aligned_errors, distance_along
+
+    run_dir = fake_run(tmp_path, "adaptive", policy="adaptive")
+    gt = read_tum(ground_truth_circle(tmp_path))
+    c, s = np.cos(0.3), np.sin(0.3)
+    moved = make_pose(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]), np.array([5.0, -2.0, 1.0]))
+    traj = read_tum(run_dir / "trajectory.tum")
+    write_tum(traj.transformed(moved), run_dir / "trajectory.tum")
+    stamps, errors = aligned_errors(load_run(run_dir), gt)
+    assert stamps.size == len(traj) and errors.max() < 1e-6
+    line = Trajectory.from_positions(np.array([0.0, 1.0, 2.0, 4.0]),
+                                     np.array([[0, 0, 0], [1.5, 0, 0], [3, 0, 0], [3, 4, 0]], float))
+    assert distance_along(line, np.array([0.0, 1.5, 3.0, 4.0])).tolist() == [0.0, 2.25, 5.0, 7.0]
