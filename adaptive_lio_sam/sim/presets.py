@@ -29,8 +29,10 @@ __all__ = [
     "config_from_dict",
 ]
 
-WORLDS = ("park", "urban")
-ROUTES = ("loop", "zigzag")
+WORLDS = ("park", "urban", "field", "corridor", "street")
+ROUTES = ("loop", "zigzag", "straight")
+# worlds built along a straight route (sim/weak_worlds.py), and the one that needs a street grid
+STRAIGHT_WORLDS = ("corridor", "street")
 OUTAGE_KINDS = ("silent", "no_fix")
 CLOUD_LOG_TIMES = ("end", "stamp")
 
@@ -67,8 +69,9 @@ class SimConfig:
     """Every choice behind one synthetic bag (units in the comments)."""
 
     preset: str = "park"
-    world: str = "park"                 # park | urban
+    world: str = "park"                 # park | urban | field | corridor | street
     route: str = "loop"                 # loop (comes back past its start) | zigzag (fast turns)
+                                        # | straight (east from the origin)
     duration: float = 120.0             # s of bag, including the rest at the start
     seed: int = 0
     start_time: float = 1_700_000_000.0  # s, bag time of the first IMU sample and scan
@@ -231,6 +234,19 @@ _PRESET_CHANGES.update({
         yaw_sweep_deg=40.0, yaw_sweep_rate_deg=70.0, yaw_sweep_every=6.0, gait_hz=2.8,
         gait_bounce=0.03, stops=2, gps_multipath=0.15, gps_multipath_m=4.0),
 })
+# Scenes where scan matching is weak (sim/weak_worlds.py; README "Synthetic bags"), with the
+# real-rig sensors above: the park rig's unit, mounting, stamps, vibration, swings and GPS.
+_PRESET_CHANGES.update({
+    # an open meadow: x, y and yaw rest on a fence, poles and trees 30-60 m away
+    "field-rig": {**_PRESET_CHANGES["park-rig"], "preset": "field-rig", "world": "field",
+                  "world_margin": 45.0},
+    # a straight garden path between two long hedges: translation along it nearly unobservable
+    "corridor-rig": {**_PRESET_CHANGES["park-rig"], "preset": "corridor-rig", "world": "corridor",
+                     "route": "straight", "duration": 60.0, "world_margin": 60.0},
+    # the vehicle-urban robot down one long straight street of facades, cars and poles
+    "street-vehicle": {**_PRESET_CHANGES["vehicle-urban"], "preset": "street-vehicle",
+                       "world": "street", "route": "straight", "world_margin": 50.0},
+})
 PRESETS: dict[str, SimConfig] = {
     name: SimConfig(**changes) for name, changes in _PRESET_CHANGES.items()
 }
@@ -282,6 +298,11 @@ def _errors(c: SimConfig):
         bad.append(f"world = {c.world!r}: use one of {', '.join(WORLDS)}")
     if c.route not in ROUTES:
         bad.append(f"route = {c.route!r}: use one of {', '.join(ROUTES)}")
+    elif c.world in STRAIGHT_WORLDS and c.route != "straight":
+        bad.append(f"world = {c.world!r} is built along a straight route: use route = 'straight'")
+    elif c.world == "urban" and c.route == "straight":
+        bad.append("world = 'urban' needs its street grid: use route = 'loop' or 'zigzag' (or "
+                   "world = 'street' for one straight street)")
     if c.extrinsics not in EXTRINSICS:
         bad.append(f"extrinsics = {c.extrinsics!r}: use one of {', '.join(EXTRINSICS)}")
     if isinstance(c.seed, bool) or not isinstance(c.seed, int) or c.seed < 0:

@@ -42,7 +42,7 @@ class Route:
     heading: np.ndarray     # (N,) rad, unwrapped, direction of travel
     curvature: np.ndarray   # (N,) 1/m, positive to the left
     ds: float
-    kind: str               # "loop" or "zigzag"
+    kind: str               # "loop", "zigzag" or "straight"
     lap_length: float       # m of one lap for a loop (the path continues past its start)
     trail_xy: np.ndarray    # the path the world keeps free (one lap for a loop)
     streets: StreetGrid | None = None
@@ -286,6 +286,16 @@ def _urban_zigzag(cfg: SimConfig) -> Route:
                  lap_length=xy.shape[0] * _DS, trail_xy=dense, streets=grid, stop_at_end=False)
 
 
+def _straight(cfg: SimConfig) -> Route:
+    # a straight line east from the origin, longer than the bag drives (it ends while moving):
+    # the corridor and street worlds are built along it
+    total = cfg.speed * cfg.duration * 1.1 + 10.0
+    dense = _densify(np.array([[0.0, 0.0], [total, 0.0]]), 0.02)
+    xy, hd, kappa = _from_points(dense)
+    return Route(xy=xy, heading=hd, curvature=kappa, ds=_DS, kind="straight",
+                 lap_length=xy.shape[0] * _DS, trail_xy=dense, stop_at_end=False)
+
+
 def build_route(cfg: SimConfig, rng: np.random.Generator, motion_time: float) -> tuple[Route, SpeedProfile]:
     """The route of ``cfg`` and its speed profile. A loop is scaled so that driving one lap
     plus a short overlap past the start, then stopping, takes at most ``motion_time``
@@ -294,15 +304,18 @@ def build_route(cfg: SimConfig, rng: np.random.Generator, motion_time: float) ->
         from .trajectory import STOP_TIME_LOST
 
         motion_time = motion_time - cfg.stops * STOP_TIME_LOST
-    if cfg.route == "zigzag":
-        route = _park_zigzag(cfg, rng) if cfg.world == "park" else _urban_zigzag(cfg)
+    if cfg.route == "straight":
+        route = _straight(cfg)
+        return route, speed_profile(route, cfg)
+    if cfg.route == "zigzag":  # every world but urban's street grid takes the park's shapes
+        route = _urban_zigzag(cfg) if cfg.world == "urban" else _park_zigzag(cfg, rng)
         return route, speed_profile(route, cfg)
     shape_rng_state = rng.bit_generator.state
 
     def make(lap: float) -> Route:
         rng.bit_generator.state = shape_rng_state  # the same shape at every scale
         overlap = min(0.1 * lap, 30.0)
-        return _park_loop(lap, rng, overlap) if cfg.world == "park" else _urban_loop(lap, overlap)
+        return _urban_loop(lap, overlap) if cfg.world == "urban" else _park_loop(lap, rng, overlap)
 
     # time lost accelerating and stopping, then a few secant-like rescales: curves slow down
     lap = max(cfg.speed * (motion_time - cfg.speed / cfg.max_accel), 5.0) / 1.1

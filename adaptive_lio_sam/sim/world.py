@@ -565,4 +565,10 @@ def _urban(cfg: SimConfig, route: Route, rng: np.random.Generator) -> World:
 
 def build_world(cfg: SimConfig, route: Route, rng: np.random.Generator) -> World:
     """The world of ``cfg.world`` built around ``route`` (which stays free of obstacles)."""
-    return _park(cfg, route, rng) if cfg.world == "park" else _urban(cfg, route, rng)
+    if cfg.world == "park":
+        return _park(cfg, route, rng)
+    if cfg.world == "urban":
+        return _urban(cfg, route, rng)
+    from .weak_worlds import build_weak_world  # it builds on this module's meshes
+
+    return build_weak_world(cfg, route, rng)

@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="seconds of bag, including the 2 s rest")
     p.add_argument("--world", help=f"one of {', '.join(WORLDS)}")
     p.add_argument("--route", help=f"one of {', '.join(ROUTES)} (loop returns past its start; "
-                   "zigzag makes fast turns)")
+                   "zigzag makes fast turns; straight runs east, for the corridor and street worlds)")
     p.add_argument("--seed", type=int, help="random seed: same seed, same bag")
     p.add_argument("--speed", type=float, help="cruise speed, m/s (walking 1.5, car 6-15)")
     p.add_argument("--max-turn-rate", type=float, dest="max_turn_rate_deg", help="deg/s")
