@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
+from typing import NoReturn
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -29,6 +31,7 @@ __all__ = [
     "declare_params",
     "write_node_summary",
     "run_node",
+    "exit_process",
     "ScanStatusReporter",
     "QOS_SENSOR",
     "QOS_IMU",
@@ -151,6 +154,33 @@ def _test_raise_after(prog: str) -> int | None:
     return int(count) if name == prog and count.isdigit() else None
 
 
+# After a node has saved its results, the rest of its teardown (executor, node, context, the
+# interpreter's atexit) is not worth waiting for: once in the CI suite an imu_preintegration
+# that had written everything did not exit within 65 s, and slam_run had to kill it
+_TEARDOWN_LIMIT_S = 15.0
+
+
+def _arm_teardown_watchdog(prog: str, code: int) -> None:
+    def expire() -> None:
+        time.sleep(_TEARDOWN_LIMIT_S)
+        print(f"[{prog}] teardown did not finish {_TEARDOWN_LIMIT_S:.0f} s after saving; "
+              "exiting without it (its results are saved)", file=sys.stderr, flush=True)
+        os._exit(code)
+
+    threading.Thread(target=expire, name="teardown_watchdog", daemon=True).start()
+
+
+def exit_process(code: int) -> NoReturn:
+    """End a node process whose results are saved, skipping the interpreter's finalization
+    (DDS and GTSAM destructors there can hang); a normal exit under cProfile, which writes
+    its profile on the way out."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if sys.monitoring.get_tool(sys.monitoring.PROFILER_ID) is not None:
+        sys.exit(code)
+    os._exit(code)
+
+
 def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None,
              *, prog: str = "node", executor_factory: Callable[[], object] | None = None) -> int:
     """Create, spin and tear down one node. A node with an ``on_shutdown()`` method gets it
@@ -198,8 +228,9 @@ def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None,
             except Exception as exc:
                 print(f"[{prog}] error while saving at shutdown: {exc!r}", file=sys.stderr)
                 code = 1
+        _arm_teardown_watchdog(prog, code)
         try:
-            executor.shutdown()
+            executor.shutdown(timeout_sec=5.0)
         except Exception:
             pass
         node.destroy_node()

@@ -90,11 +90,17 @@ class NodeProcesses:
             try:
                 p.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
+                print(f"slam_run: {n} did not stop within {timeout:.0f} s of SIGINT; terminating it",
+                      file=sys.stderr, flush=True)
                 p.terminate()
                 try:
                     p.wait(timeout=5)
                 except subprocess.TimeoutExpired:
                     p.kill()
+                    try:
+                        p.wait(timeout=5)   # reaped: its exit code says it was killed
+                    except subprocess.TimeoutExpired:
+                        pass
 
     def close(self) -> None:
         for log in self._logs:
