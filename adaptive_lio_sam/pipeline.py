@@ -46,7 +46,7 @@ from .core.cloud_info import LABEL_EDGE, LABEL_SURFACE, CloudInfo
 from .core.features import get_feature_extractor
 from .core.geometry import make_pose, quat_to_rot, rot_to_quat
 from .core.imu_frame import get_imu_extrinsics, imu_arrays_to_lidar
-from .core.imu_preintegration import ImuInputError, get_imu_preintegrator
+from .core.imu_preintegration import ImuInputError, OdometryThinning, get_imu_preintegrator
 from .core.interval_policy import IntervalPolicyError, make_interval_policy, pose_covariance_traces
 from .core.map_optimization import CycleResult, cycle_signals, map_optimizer_from_params
 from .core.mapping_gate import GateHorizon, MappingGate, gate_will_skip
@@ -56,6 +56,16 @@ from .core.projection import (
     ScanOutcome,
     get_image_projection_pipeline,
 )
+from .playback import (
+    AwaitAck,
+    LosslessSchedule,
+    Publish,
+    ScanTiming,
+    bag_imu_period,
+    cloud_sweep_end,
+    imu_margin,
+)
+from .run_results import mapping_cycle_row
 
 __all__ = [
     "BagEvent",
@@ -67,6 +77,7 @@ __all__ = [
     "bag_topics",
     "bag_events",
     "stream_bag",
+    "lossless_imu_period",
     "run_offline",
     "LOSSLESS_LEAD_S",
 ]
@@ -173,6 +184,13 @@ def bag_events(bag: Path, params: Params, *, kinds: Sequence[str] = ("cloud", "i
                     tail_ns = raw.log_time_ns + round(_TAIL_S * 1e9)
 
 
+def lossless_imu_period(bag: Path, params: Params) -> float | None:
+    """The IMU period that ``bag_player --lossless`` sizes its margin by (see
+    :func:`~adaptive_lio_sam.playback.imu_margin`), for :class:`OfflinePipeline`."""
+    with BagReader(bag) as reader:
+        return bag_imu_period(reader.info, bag_topics(reader, params, ("imu",)))
+
+
 def stream_bag(bag: Path, params: Params, *, kinds: Sequence[str] = ("cloud", "imu", "gps"),
                max_scans: int | None = None) -> Iterator[tuple[str, Any]]:
     """(kind, decoded message) of :func:`bag_events`."""
@@ -199,30 +217,16 @@ def _through_message(pose: np.ndarray) -> np.ndarray:
     return make_pose(quat_to_rot(rot_to_quat(pose[:3, :3])), np.array(pose[:3, 3], dtype=float))
 
 
+def _scan_timing(event: BagEvent) -> ScanTiming | None:
+    """What the lossless player reads from a scan: its header stamp and sweep end."""
+    if event.kind != "cloud":
+        return None
+    return ScanTiming(stamp_to_ns(event.msg.header.stamp), cloud_sweep_end(event.msg))
+
+
 def _message_time(stamp_ns: int) -> float:
     """A header stamp as a node reads it (``conversions.stamp_to_sec``)."""
     return stamp_ns // 1_000_000_000 + (stamp_ns % 1_000_000_000) * 1e-9
-
-
-def mapping_cycle_row(stamp: float, res: CycleResult, wall_ms: float, cpu_s: float,
-                      loop_ms: float, interval: float) -> dict[str, Any]:
-    """One line of ``mapping_cycles.jsonl`` (the node and the offline pipeline write the same)."""
-    row = {
-        "stamp": stamp, "wall_ms": round(wall_ms, 3), "cpu_ms": round(cpu_s * 1e3, 3),
-        "loop_ms": round(loop_ms, 3), "interval": interval,
-        "registration": res.registration_status, "degenerate": int(res.degenerate),
-        "guess": res.guess_source,
-        "keyframe": -1 if res.keyframe_index is None else res.keyframe_index,
-        "n_corner": res.n_corner, "n_surf": res.n_surf, "iterations": res.iterations,
-        "gps_factor": int(res.gps_factor is not None), "loop_factors": res.loop_factors,
-        "x": float(res.pose[0, 3]), "y": float(res.pose[1, 3]), "z": float(res.pose[2, 3]),
-        "innovation_m": round(res.innovation_translation, 5),
-        "innovation_rad": round(res.innovation_rotation, 6),
-    }
-    if res.covariance_ros is not None:
-        row["trPCov"], row["trOCov"] = pose_covariance_traces(res.covariance_ros)
-    row.update({f"t_{k}_ms": round(v, 3) for k, v in res.timings_ms.items()})
-    return row
 
 
 class OfflinePipeline:
@@ -237,10 +241,9 @@ class OfflinePipeline:
     row per mapping cycle (the node's ``mapping_cycles.jsonl`` columns)."""
 
     def __init__(self, params: Params, *, use_gps: bool = True,
-                 lead_s: float = LOSSLESS_LEAD_S) -> None:
+                 lead_s: float = LOSSLESS_LEAD_S, imu_period: float | None = None) -> None:
         self.params = params
         self.use_gps = use_gps
-        self.lead_ns = round(lead_s * 1e9)
         self.projection = get_image_projection_pipeline(params)
         self.extractor = get_feature_extractor(params)
         self.mapper = map_optimizer_from_params(params)
@@ -254,9 +257,7 @@ class OfflinePipeline:
         self._policy_uses_cost = params.interval_policy.type == "budget"
         self._policy_uses_signals = params.interval_policy.type == "innovation"
         self._last_cycle_stamp: float | None = None
-        rate = params.imu_preintegration.incremental_odometry_rate
-        self._odom_period = 1.0 / rate if rate > 0 else 0.0
-        self._last_odom_t = -np.inf
+        self._thinning = OdometryThinning(params.imu_preintegration.incremental_odometry_rate)
         self.loop_period = 1.0 / params.loopClosureFrequency
         self.clock = StageClock()
         self.counts: Counter[str] = Counter()
@@ -273,21 +274,28 @@ class OfflinePipeline:
         self._last_loop: float | None = None
         # feature clouds waiting for the back end, with their front-end cost
         self._back: list[tuple[CloudInfo, tuple[float, float]]] = []
-        self._ack_until: int | None = None          # lead window of the last scan delivered
+        self._schedule = LosslessSchedule(_scan_timing, margin=imu_margin(lead_s, imu_period))
 
     # ---------------------------------------------------------------- inputs
     def feed(self, event: BagEvent) -> None:
-        """One bag message, in the lossless player's order: scan k's back end runs before the
-        next scan, or before the first message more than ``lead_s`` after scan k."""
-        if self._ack_until is not None and (event.kind == "cloud" or event.log_time_ns > self._ack_until):
-            self._acknowledge()
-        if event.kind == "imu":
-            self.add_imu(event.msg)
-        elif event.kind == "gps":
-            self.add_gps(event.msg)
-        else:
-            self.add_cloud(event.msg)
-            self._ack_until = event.log_time_ns + self.lead_ns
+        """One bag message, in log-time order; it reaches the cores in the lossless player's
+        order (:class:`~adaptive_lio_sam.playback.LosslessSchedule`): a scan is held until its
+        sweep has ended, and scan k's back end runs before the next scan, or before the first
+        message logged after its stamp + sweep end + ``lead_s``."""
+        self._steps(self._schedule.add(event))
+
+    def _steps(self, steps: list[Publish | AwaitAck]) -> None:
+        for step in steps:
+            if isinstance(step, AwaitAck):
+                self._acknowledge()
+                continue
+            event = step.msg
+            if event.kind == "imu":
+                self.add_imu(event.msg)
+            elif event.kind == "gps":
+                self.add_gps(event.msg)
+            else:
+                self.add_cloud(event.msg)
 
     def add_imu(self, msg: Any) -> None:
         """One sensor_msgs/Imu: image projection's IMU buffer first (the IMU reaches it one
@@ -308,12 +316,12 @@ class OfflinePipeline:
         self._imu_time("imu_add_imu", _since(start))
         if odom is None:
             return
-        if self._odom_period and odom.t - self._last_odom_t < self._odom_period - 1e-4:
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        if not self._thinning.keep(stamp_ns):
             return
-        self._last_odom_t = odom.t
         start = _now()
         outcomes = []
-        if self.projection.add_odometry(_message_time(stamp_to_ns(msg.header.stamp)),
+        if self.projection.add_odometry(_message_time(stamp_ns),
                                         _through_message(odom.pose)):
             outcomes = self.projection.poll()
         self._front(outcomes, _since(start), "projection_imu")
@@ -351,7 +359,7 @@ class OfflinePipeline:
     def finish(self) -> None:
         """End of the bag: the last scan's back end, then the scans still waiting for IMU go
         through without it; the background work of the mapper is waited for."""
-        self._acknowledge()
+        self._steps(self._schedule.end())
         start = _now()
         self._front(self.projection.flush(), _since(start))
         self._run_back_end()
@@ -408,9 +416,6 @@ class OfflinePipeline:
         """What happens in the node graph before the lossless player releases the next
         messages: the last scan delivered went through the front end (waiting for IMU no
         longer: image projection's wall-clock wait would end it) and the back end."""
-        if self._ack_until is None:
-            return
-        self._ack_until = None
         if self.projection.n_pending:
             start = _now()
             self._front(self.projection.flush(), _since(start))
@@ -546,7 +551,7 @@ def run_offline(bag: Path, params: Params, *, max_scans: int | None = None,
     """Run :class:`OfflinePipeline` over the bag (the ``start`` / ``duration`` window of
     ``bag_player``, the first ``max_scans`` scans of it). Raises BagError for an unreadable bag
     or a missing cloud / IMU topic."""
-    pipe = OfflinePipeline(params, use_gps=use_gps)
+    pipe = OfflinePipeline(params, use_gps=use_gps, imu_period=lossless_imu_period(bag, params))
     for event in bag_events(bag, params, max_scans=max_scans, start=start, duration=duration):
         pipe.feed(event)
         if event.kind == "cloud" and progress is not None:

@@ -38,9 +38,11 @@ __all__ = [
     "Publish",
     "AwaitAck",
     "StampPeriod",
+    "LosslessSchedule",
     "lossless_schedule",
     "cloud_sweep_end",
     "imu_margin",
+    "bag_imu_period",
 ]
 
 class _Timed(Protocol):
@@ -82,63 +84,86 @@ class _Held:
     duplicate: bool      # stamp not after an earlier scan's
 
 
-def lossless_schedule(messages: Iterable[_Timed], scan_timing: Callable[[Any], ScanTiming | None],
-                      *, margin: float, period: StampPeriod | None = None
-                      ) -> Iterator[Publish | AwaitAck]:
-    """What the lossless player does with ``messages`` (in log-time order): a sequence of
-    :class:`Publish` and :class:`AwaitAck` steps. ``scan_timing(msg)`` is None for messages
-    that are not scans. ``margin`` (s) is how much IMU past a sweep's end its scan needs."""
-    period = period or StampPeriod()
-    margin_ns = round(margin * 1e9)
-    held: deque[_Held] = deque()
-    pending: list[int | None] = [None, None]   # stamp, need (ns) of the unacknowledged scan
-    newest: list[int | None] = [None]          # the newest scan stamp seen so far
+class LosslessSchedule:
+    """The lossless player's rule, fed one message at a time (in log-time order):
+    :meth:`add` returns the :class:`Publish` / :class:`AwaitAck` steps that message lets out,
+    :meth:`end` the rest at the end of the bag. ``scan_timing(msg)`` is None for messages that
+    are not scans; ``margin`` (s) is how much IMU past a sweep's end its scan needs. The
+    player and the offline pipeline both follow it, so that they see the same order."""
 
-    def ack() -> Iterator[AwaitAck]:
-        if pending[0] is not None:
-            yield AwaitAck(pending[0])
-            pending[0] = pending[1] = None
+    def __init__(self, scan_timing: Callable[[Any], ScanTiming | None], *, margin: float,
+                 period: StampPeriod | None = None) -> None:
+        self.scan_timing = scan_timing
+        self.period = period or StampPeriod()
+        self.margin_ns = round(margin * 1e9)
+        self._held: deque[_Held] = deque()
+        self._pending_stamp: int | None = None   # the unacknowledged scan's stamp (ns)
+        self._pending_need = 0                   # and the log time up to which it needs bag
+        self._newest: int | None = None          # the newest scan stamp seen so far
 
-    def release_due(t: int) -> Iterator[Publish | AwaitAck]:
+    def _ack(self) -> Iterator[AwaitAck]:
+        if self._pending_stamp is not None:
+            yield AwaitAck(self._pending_stamp)
+            self._pending_stamp = None
+
+    def _release_due(self, t: int) -> Iterator[Publish | AwaitAck]:
         """Publish the held scans whose sweep ended before ``t``, the log time of the next
         message (a cloud logged at the sweep's end comes after the IMU logged at that same
         time, as a driver's does)."""
+        held = self._held
         while held and held[0].effective_ns < t:
             h = held[0]
             if h.duplicate:
                 # its drop report carries the stamp of the scan waited for: it goes out after
                 # that scan's ack, which is not brought forward for it
-                if pending[0] == h.stamp_ns:
-                    if t <= pending[1]:
+                if self._pending_stamp == h.stamp_ns:
+                    if t <= self._pending_need:
                         return
-                    yield from ack()
+                    yield from self._ack()
             else:
-                yield from ack()
+                yield from self._ack()
             held.popleft()
             yield Publish(h.msg, scan=not h.duplicate, duplicate=h.duplicate)
             if not h.duplicate:
-                pending[0], pending[1] = h.stamp_ns, h.stamp_ns + h.sweep_end_ns + margin_ns
+                self._pending_stamp = h.stamp_ns
+                self._pending_need = h.stamp_ns + h.sweep_end_ns + self.margin_ns
 
-    for msg in messages:
+    def _steps(self, msg: _Timed) -> Iterator[Publish | AwaitAck]:
         t = msg.log_time_ns
-        timing = scan_timing(msg)
-        yield from release_due(t)
+        timing = self.scan_timing(msg)
+        yield from self._release_due(t)
         if timing is not None:
-            end = period.seconds if timing.sweep_end is None else max(float(timing.sweep_end), 0.0)
-            period.add(timing.stamp_ns)
+            end = self.period.seconds if timing.sweep_end is None else max(float(timing.sweep_end), 0.0)
+            self.period.add(timing.stamp_ns)
             end_ns = round(end * 1e9)
-            duplicate = newest[0] is not None and timing.stamp_ns <= newest[0]
+            duplicate = self._newest is not None and timing.stamp_ns <= self._newest
             if not duplicate:
-                newest[0] = timing.stamp_ns
-            held.append(_Held(max(t, timing.stamp_ns + end_ns), msg, timing.stamp_ns, end_ns,
-                              duplicate))
-            continue
-        if pending[0] is not None and t > pending[1]:
-            yield from ack()
-            yield from release_due(t)
+                self._newest = timing.stamp_ns
+            self._held.append(_Held(max(t, timing.stamp_ns + end_ns), msg, timing.stamp_ns,
+                                    end_ns, duplicate))
+            return
+        if self._pending_stamp is not None and t > self._pending_need:
+            yield from self._ack()
+            yield from self._release_due(t)
         yield Publish(msg)
-    yield from release_due(np.iinfo(np.int64).max)     # the end: every need has passed
-    yield from ack()
+
+    def add(self, msg: _Timed) -> list[Publish | AwaitAck]:
+        return list(self._steps(msg))
+
+    def end(self) -> list[Publish | AwaitAck]:
+        """The end of the bag: every need has passed."""
+        return [*self._release_due(np.iinfo(np.int64).max), *self._ack()]
+
+
+def lossless_schedule(messages: Iterable[_Timed], scan_timing: Callable[[Any], ScanTiming | None],
+                      *, margin: float, period: StampPeriod | None = None
+                      ) -> Iterator[Publish | AwaitAck]:
+    """What the lossless player does with ``messages`` (in log-time order): a sequence of
+    :class:`Publish` and :class:`AwaitAck` steps (:class:`LosslessSchedule` over them)."""
+    schedule = LosslessSchedule(scan_timing, margin=margin, period=period)
+    for msg in messages:
+        yield from schedule._steps(msg)
+    yield from schedule.end()
 
 
 def cloud_sweep_end(cloud: Any) -> float | None:
@@ -161,6 +186,17 @@ def cloud_sweep_end(cloud: Any) -> float | None:
         return float(finite.max()) if finite.size else None
     except (CloudFormatError, CloudLayoutError, ValueError, TypeError, AttributeError):
         return None
+
+
+def bag_imu_period(info: Any, topics: Iterable[str]) -> float | None:
+    """The longest mean period of the IMU topics among ``topics`` of a bag (``info``: a
+    :class:`~adaptive_lio_sam.bagio.BagInfo`), over the bag's whole log-time span; None
+    without one of two or more messages."""
+    names = set(topics)
+    periods = [(info.end_ns - info.start_ns) * 1e-9 / (t.count - 1)
+               for name, t in info.topics.items()
+               if name in names and t.msgtype == "sensor_msgs/msg/Imu" and t.count > 1]
+    return max(periods) if periods else None
 
 
 def imu_margin(lead: float, imu_period: float | None) -> float:

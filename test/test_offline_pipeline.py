@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 from adaptive_lio_sam.config import default_config_dir, load_params
+from adaptive_lio_sam.conversions import stamp_to_ns
 from adaptive_lio_sam.core.metrics import Trajectory, read_tum, trajectory_errors
-from adaptive_lio_sam.pipeline import OfflinePipeline, bag_events, run_offline
+from adaptive_lio_sam.pipeline import LOSSLESS_LEAD_S, OfflinePipeline, bag_events, run_offline
+from adaptive_lio_sam.playback import cloud_sweep_end
 
 
 def _params(bag, *overrides: str):
@@ -112,30 +114,42 @@ def test_two_runs_give_the_same_trajectory_bit_for_bit(tiny_bag, runs):
     assert np.array_equal(s1, s2) and np.array_equal(p1, p2)
 
 
-def test_scan_k_back_end_waits_for_the_lead_as_the_lossless_player(tiny_bag):
-    """After scan k the pipeline takes only the next lead_s of bag before scan k's mapping
-    cycle: the IMU just past the sweep goes to preintegration before the correction, the rest
-    after it, as bag_player --lossless orders them."""
+def test_scan_k_back_end_waits_for_its_sweep_and_margin_as_the_lossless_player(tiny_bag):
+    """After scan k the pipeline takes only the bag logged up to scan k's header stamp + sweep
+    end + lead (bag_player --lossless's need, playback.lossless_schedule) before scan k's
+    mapping cycle: the IMU just past the sweep goes to preintegration before the correction,
+    the rest after it. The cloud's log time does not count: counting the lead from it let in
+    one IMU sample more than the player does (the cloud is logged at the sweep's end, a few us
+    after its last point), so from scan 3 on the node graph's IMU prediction differed."""
     params = _params(tiny_bag, "mappingProcessInterval:=0.1")
     pipe = OfflinePipeline(params)
-    events = iter(bag_events(tiny_bag.path, params))
+    events = bag_events(tiny_bag.path, params)
     seen_clouds = 0
     for event in events:
         pipe.feed(event)
         if event.kind == "cloud":
             seen_clouds += 1
             if seen_clouds == 5:
-                cloud_log_ns = event.log_time_ns
+                cloud = event
                 break
+    stamp_ns = stamp_to_ns(cloud.msg.header.stamp)
+    need_ns = stamp_ns + round(cloud_sweep_end(cloud.msg) * 1e9) + round(LOSSLESS_LEAD_S * 1e9)
+    # the bag has an IMU sample between the two rules: this test tells them apart
+    assert need_ns < cloud.log_time_ns + round(LOSSLESS_LEAD_S * 1e9)
     cycles_before = pipe.mapper.n_cycles
+    inside = 0
     for event in events:
-        if event.log_time_ns > cloud_log_ns + pipe.lead_ns or event.kind == "cloud":
-            pipe.feed(event)      # the first message past the lead: scan 5's back end runs
+        pipe.feed(event)
+        if event.log_time_ns > need_ns or event.kind == "cloud":
+            # the first message past the need: scan 5's back end ran before it was delivered
             assert pipe.mapper.n_cycles == cycles_before + 1
             break
-        pipe.feed(event)
+        inside += event.kind == "imu"
         assert pipe.mapper.n_cycles == cycles_before, "mapped inside the lead"
-    assert cycles_before == 4
+    events.close()
+    # 200 Hz IMU: the samples 0.105 ... 0.145 s after the stamp (the cloud is logged after
+    # the one at 0.100)
+    assert cycles_before == 4 and inside == 9
 
 
 def test_an_unreadable_bag_is_one_clear_error(tmp_path, tiny_bag):
@@ -153,26 +167,49 @@ def test_an_unreadable_bag_is_one_clear_error(tmp_path, tiny_bag):
 @pytest.mark.ros
 def test_offline_and_lossless_node_graph_give_the_same_trajectory(tiny_bag, tmp_path):
     """The node graph (five processes over DDS, paced by the lossless player) and the offline
-    pipeline must map the same scans to the same poses: within 5 mm (in practice bit for bit;
-    the README says what may still reorder messages under extreme load)."""
+    pipeline map the same scans to the same poses, bit for bit: the same ``trajectory.tum``
+    (17 digits, after the graph's corrections) and the same poses in ``mapping_cycles.jsonl``.
+    A tolerance would hide what the 10 cm correspondence reuse amplifies: when the pipeline
+    counted the lossless lead from the cloud's log time, the IMU prediction differed by
+    sub-micrometres from scan 3 on, in every run. A second lossless run is allowed for the
+    message races that extreme load can still cause (README, "Offline pipeline and
+    determinism"; a correction that overtook lead IMU still queued made 2 of 9 tiny20 runs at
+    10 cm reuse differ before the spinner served corrections in publication order); a
+    systematic difference fails both."""
+    import json
     import os
     import subprocess
     import sys
 
-    out = tmp_path / "lossless"
-    files = [default_config_dir() / "params.yaml", tiny_bag.path / "sim_params.yaml"]
-    argv = [sys.executable, "-m", "adaptive_lio_sam.tools.run", str(tiny_bag.path), "--out", str(out),
-            "--quiet", "--lossless", "-p", "mappingProcessInterval:=0.1"]
-    for f in files:
-        argv += ["--params", str(f)]
-    proc = subprocess.run(argv, capture_output=True, text=True, timeout=300, env=dict(os.environ))
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    node = read_tum(out / "trajectory.tum")
+    from adaptive_lio_sam.core.metrics import write_tum
+
     offline = run_offline(tiny_bag.path, _params(tiny_bag, "mappingProcessInterval:=0.1"))
-    stamps, poses = offline.trajectory()
-    assert np.array_equal(np.round(node.stamps, 6), np.round(stamps, 6))
-    diff = np.linalg.norm(node.poses[:, :3, 3] - poses[:, :3, 3], axis=1)
-    assert diff.max() < 0.005, f"max {diff.max() * 1e3:.2f} mm at scan {int(diff.argmax())}"
+    write_tum(Trajectory(*offline.trajectory()), tmp_path / "offline.tum")
+    keys = ("stamp", "x", "y", "z", "iterations", "keyframe")
+    offline_cycles = [tuple(r[k] for k in keys) for r in offline.cycles]
+    assert len(offline_cycles) == len(tiny_bag.scan_stamps_ns())
+    files = [default_config_dir() / "params.yaml", tiny_bag.path / "sim_params.yaml"]
+    differences = []
+    for attempt in range(2):
+        out = tmp_path / f"lossless{attempt}"
+        argv = [sys.executable, "-m", "adaptive_lio_sam.tools.run", str(tiny_bag.path), "--out",
+                str(out), "--quiet", "--lossless", "-p", "mappingProcessInterval:=0.1"]
+        for f in files:
+            argv += ["--params", str(f)]
+        proc = subprocess.run(argv, capture_output=True, text=True, timeout=300, env=dict(os.environ))
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        rows = [json.loads(line) for line in (out / "mapping_cycles.jsonl").read_text().splitlines()]
+        node_cycles = [tuple(r[k] for k in keys) for r in rows]
+        assert len(node_cycles) == len(offline_cycles)
+        first = next((i for i, (a, b) in enumerate(zip(node_cycles, offline_cycles, strict=True))
+                      if a != b), None)
+        same_file = (out / "trajectory.tum").read_bytes() == (tmp_path / "offline.tum").read_bytes()
+        if first is None and same_file:
+            return
+        differences.append(f"run {attempt}: first differing cycle {first}"
+                           + ("" if first is None else f" ({node_cycles[first]} vs {offline_cycles[first]})")
+                           + ("" if same_file else ", trajectory.tum differs"))
+    raise AssertionError("; ".join(differences))
 
 
 def test_slam_run_offline_writes_the_node_graphs_run_folder(tiny_bag, runs, tmp_path):

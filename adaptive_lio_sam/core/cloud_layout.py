@@ -9,6 +9,7 @@ synthetic bag writer share it.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from functools import lru_cache
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -49,18 +50,26 @@ class FieldSpec(NamedTuple):
 
 def dtype_from_fields(fields: Iterable[Any], point_step: int, *, big_endian: bool = False) -> np.dtype:
     """Structured dtype for PointField-like objects (``.name .offset .datatype .count``)."""
+    # every cloud of a stream has the same layout: building a structured dtype costs ~0.3 ms
+    key = tuple((f.name, int(f.offset), int(f.datatype), int(getattr(f, "count", 1) or 1))
+                for f in fields)
+    return _dtype_from_layout(key, int(point_step), bool(big_endian))
+
+
+@lru_cache(maxsize=64)
+def _dtype_from_layout(fields: tuple[tuple[str, int, int, int], ...], point_step: int,
+                       big_endian: bool) -> np.dtype:
     names, formats, offsets = [], [], []
     order = ">" if big_endian else "<"
-    for f in fields:
-        if f.datatype not in _NUMPY_OF:
-            raise CloudLayoutError(f"field {f.name!r} has unknown PointField datatype {f.datatype}")
-        base = _NUMPY_OF[f.datatype].newbyteorder(order)
-        count = int(getattr(f, "count", 1) or 1)
-        if f.name in names:
+    for name, offset, datatype, count in fields:
+        if datatype not in _NUMPY_OF:
+            raise CloudLayoutError(f"field {name!r} has unknown PointField datatype {datatype}")
+        base = _NUMPY_OF[datatype].newbyteorder(order)
+        if name in names:
             continue  # some drivers repeat a field; the first one wins, like PCL
-        names.append(f.name)
+        names.append(name)
         formats.append(base if count == 1 else (base, (count,)))
-        offsets.append(int(f.offset))
+        offsets.append(offset)
     end = max((o + np.dtype(fm).itemsize for o, fm in zip(offsets, formats, strict=True)), default=0)
     if end > point_step:
         raise CloudLayoutError(f"fields end at byte {end} but point_step is {point_step}")

@@ -16,8 +16,10 @@ rotation, linear for the translation); :func:`deskew_points` applies it to all p
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -50,22 +52,54 @@ _SERIES_MAX_ANGLE = 0.05
 def _rotate_by_rotvec(wx: np.ndarray, wy: np.ndarray, wz: np.ndarray, px: np.ndarray,
                      py: np.ndarray, pz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``exp(w) @ p`` point by point, Rodrigues on coordinate columns (no (N, 3, 3) matrices,
-    no generic cross products: this is the per-scan hot path)."""
-    theta2 = wx * wx + wy * wy + wz * wz
+    no generic cross products: this is the per-scan hot path). ``p + a (w x p) + b (w x (w x
+    p))``, evaluated in place into a few buffers (each temporary of a 20k-point scan costs as
+    much as the arithmetic); ``wx``, ``wy``, ``wz`` are overwritten only if they are not used."""
+    tmp = wy * wy
+    theta2 = wx * wx
+    theta2 += tmp
+    np.multiply(wz, wz, out=tmp)
+    theta2 += tmp
     if theta2.size and theta2.max() < _SERIES_MAX_ANGLE ** 2:
         # sin(t)/t and (1-cos(t))/t^2 to t^4: the next terms are below 1e-12 for t < 0.05 rad,
         # which covers 10 rad/s between two 200 Hz IMU samples; no trigonometry per point
-        a = 1.0 - theta2 * (1.0 / 6.0 - theta2 / 120.0)
-        b = 0.5 - theta2 * (1.0 / 24.0 - theta2 / 720.0)
+        a = theta2 / 120.0
+        np.subtract(1.0 / 6.0, a, out=a)
+        a *= theta2
+        np.subtract(1.0, a, out=a)
+        b = theta2 / 720.0
+        np.subtract(1.0 / 24.0, b, out=b)
+        b *= theta2
+        np.subtract(0.5, b, out=b)
     else:
         small = theta2 < 1e-12
         theta = np.sqrt(np.where(small, 1.0, theta2))
         a = np.where(small, 1.0 - theta2 / 6.0, np.sin(theta) / theta)
         b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(theta)) / (theta * theta))
-    cx, cy, cz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
-    return (px + a * cx + b * (wy * cz - wz * cy),
-            py + a * cy + b * (wz * cx - wx * cz),
-            pz + a * cz + b * (wx * cy - wy * cx))
+    # c = w x p
+    cx = wy * pz
+    np.multiply(wz, py, out=tmp)
+    cx -= tmp
+    cy = wz * px
+    np.multiply(wx, pz, out=tmp)
+    cy -= tmp
+    cz = wx * py
+    np.multiply(wy, px, out=tmp)
+    cz -= tmp
+
+    def row(p: np.ndarray, c: np.ndarray, u1: np.ndarray, v1: np.ndarray, u2: np.ndarray,
+            v2: np.ndarray) -> np.ndarray:
+        # p + a * c + b * (u1 * v1 - u2 * v2), in that order of operations
+        out = a * c
+        np.add(p, out, out=out)
+        d = u1 * v1
+        np.multiply(u2, v2, out=tmp)
+        d -= tmp
+        d *= b
+        out += d
+        return out
+
+    return (row(px, cx, wy, cz, wz, cy), row(py, cy, wz, cx, wx, cz), row(pz, cz, wx, cy, wy, cx))
 
 
 @dataclass
@@ -96,12 +130,30 @@ class SweepMotion:
                              f"translations {self.translations.shape}")
         if not np.all(np.diff(self.times) > 0):
             raise ValueError("SweepMotion knot times must be strictly increasing")
-        # rotation vector of each segment, reused for every point; the knots' rotation entries
-        # as contiguous columns (gathering them per point is cheaper than (N, 3, 3) matrices)
-        self._segment_rotvec = np.ascontiguousarray(
+        self._segment_dt = np.diff(self.times)
+
+    # Derived from the rotations when first needed (a motion that is only rebased never needs
+    # its entries), and shared by :meth:`with_translations`
+    @cached_property
+    def _segment_rotvec(self) -> np.ndarray:
+        """Rotation vector of each segment, reused for every point."""
+        return np.ascontiguousarray(
             so3_log(np.swapaxes(self.rotations[:-1], -1, -2) @ self.rotations[1:]))
-        self._rotation_entries = [np.ascontiguousarray(self.rotations[:, i, j])
-                                  for i in range(3) for j in range(3)]
+
+    @cached_property
+    def _rotation_entries(self) -> list[np.ndarray]:
+        """The knots' rotation entries as contiguous columns (gathering them per point is
+        cheaper than (N, 3, 3) matrices)."""
+        return [np.ascontiguousarray(self.rotations[:, i, j]) for i in range(3) for j in range(3)]
+
+    def with_translations(self, translations: np.ndarray) -> SweepMotion:
+        """The same rotations with other translations (K, 3), without recomputing what
+        depends on the rotations."""
+        out = copy.copy(self)
+        out.translations = np.asarray(translations, dtype=float)
+        if out.translations.shape != self.times.shape + (3,):
+            raise ValueError(f"SweepMotion translations must be (K, 3), got {out.translations.shape}")
+        return out
 
     @classmethod
     def from_twist(cls, angular_velocity: np.ndarray, linear_velocity: np.ndarray,
@@ -119,9 +171,13 @@ class SweepMotion:
         return bool(np.any(self.translations != 0.0))
 
     def _segments(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        seg = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, self.times.shape[0] - 2)
-        t0 = self.times[seg]
-        frac = np.clip((t - t0) / (self.times[seg + 1] - t0), 0.0, 1.0)
+        times = self.times
+        seg = np.searchsorted(times, t, side="right")
+        seg -= 1
+        np.clip(seg, 0, times.shape[0] - 2, out=seg)
+        frac = t - times[:-1].take(seg)
+        frac /= self._segment_dt.take(seg)     # times[seg + 1] - times[seg]
+        np.clip(frac, 0.0, 1.0, out=frac)
         return seg, frac
 
     def apply(self, xyz: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -130,23 +186,42 @@ class SweepMotion:
         t = np.asarray(t, dtype=float)
         seg, frac = self._segments(t)
         w = self._segment_rotvec
-        qx, qy, qz = _rotate_by_rotvec(frac * w[seg, 0], frac * w[seg, 1], frac * w[seg, 2],
-                                       xyz[:, 0], xyz[:, 1], xyz[:, 2])
+        wx, wy, wz = (w[:, i].take(seg) for i in range(3))
+        wx *= frac
+        wy *= frac
+        wz *= frac
+        qx, qy, qz = _rotate_by_rotvec(wx, wy, wz, xyz[:, 0], xyz[:, 1], xyz[:, 2])
         r = self._rotation_entries
         out = np.empty_like(xyz)
         for i in range(3):
-            out[:, i] = r[3 * i][seg] * qx + r[3 * i + 1][seg] * qy + r[3 * i + 2][seg] * qz
+            o = r[3 * i].take(seg)
+            o *= qx
+            tmp = r[3 * i + 1].take(seg)
+            tmp *= qy
+            o += tmp
+            np.multiply(r[3 * i + 2].take(seg), qz, out=tmp)
+            o += tmp
+            out[:, i] = o
         if self.has_translation:
-            tr0 = self.translations[seg]
-            out += tr0 + frac[:, None] * (self.translations[seg + 1] - tr0)
+            # tr0 + frac * (tr1 - tr0), added to the rotated points
+            step = np.diff(self.translations, axis=0).take(seg, axis=0)
+            step *= frac[:, None]
+            step += self.translations.take(seg, axis=0)
+            out += step
         return out
 
     def pose_at(self, t: float) -> np.ndarray:
         """4x4 pose at one time (reference frame)."""
         seg, frac = self._segments(np.array([t], dtype=float))
-        r = self.rotations[seg[0]] @ so3_exp(frac[0] * self._segment_rotvec[seg[0]])
-        tr0 = self.translations[seg[0]]
-        return make_pose(r, tr0 + frac[0] * (self.translations[seg[0] + 1] - tr0))
+        k = int(seg[0])
+        if "_segment_rotvec" in self.__dict__:
+            rotvec = self._segment_rotvec[k]
+        else:   # this segment only (a motion that is only rebased needs no other): the same
+            # batched formula on a batch of one, so the same numbers
+            rotvec = so3_log(np.swapaxes(self.rotations[k:k + 1], -1, -2) @ self.rotations[k + 1:k + 2])[0]
+        r = self.rotations[k] @ so3_exp(frac[0] * rotvec)
+        tr0 = self.translations[k]
+        return make_pose(r, tr0 + frac[0] * (self.translations[k + 1] - tr0))
 
     def rebased(self, t_ref: float) -> SweepMotion:
         """The same motion relative to the pose at ``t_ref`` instead."""
@@ -380,8 +455,7 @@ def compute_deskew_info(imu: ImuBuffer, odom: PoseBuffer | None, stamp: float,
         if start is not None and end is not None and info.initial_guess is not None and b > a:
             # velocity over the sweep in the reference frame; translation linear in time
             velocity = info.initial_guess[:3, :3].T @ (end[:3, 3] - start[:3, 3]) / (b - a)
-            motion = SweepMotion(motion.times, motion.rotations,
-                                 motion.translations + motion.times[:, None] * velocity)
+            motion = motion.with_translations(motion.translations + motion.times[:, None] * velocity)
             info.mode = DESKEW_ROTATION_TRANSLATION
     info.motion = motion
     return info

@@ -46,6 +46,7 @@ __all__ = [
     "CorrectionResult",
     "ImuPreintegrator",
     "TransformFusion",
+    "OdometryThinning",
     "get_imu_preintegrator",
     "RESET_CAUSES",
 ]
@@ -532,6 +533,28 @@ class ImuPreintegrator:
         return ImuOdometry(t, imu_pose @ self._imu_to_lidar, velocity, omega)
 
 
+class OdometryThinning:
+    """Which IMU-rate odometries go out on ``odometry/imu_incremental`` at ``rate`` Hz (0: all):
+    the first of each ``1 / rate`` s bin of absolute stamp time. The bins do not depend on the
+    sample the integration (re)started at, so the published stamps are the same in the node
+    graph and the offline pipeline even when a correction reaches the node a message later
+    than the lossless player's order (a phase counted from the first odometry made the whole
+    run's odometry stamps depend on that race)."""
+
+    def __init__(self, rate: float) -> None:
+        self.period_ns = round(1e9 / rate) if rate > 0 else 0
+        self._bin: int | None = None
+
+    def keep(self, stamp_ns: int) -> bool:
+        if not self.period_ns:
+            return True
+        b = int(stamp_ns) // self.period_ns
+        if b == self._bin:
+            return False
+        self._bin = b
+        return True
+
+
 def get_imu_preintegrator(params: Params) -> ImuPreintegrator:
     """The estimator with the IMU noises, gravity and lidar<-IMU translation of ``params``."""
     return ImuPreintegrator(
@@ -541,4 +564,6 @@ def get_imu_preintegrator(params: Params) -> ImuPreintegrator:
         acc_bias_walk=params.imuAccBiasN,
         gyr_bias_walk=params.imuGyrBiasN,
         imu_in_lidar=params.extrinsic_trans,
+        correction_sigmas=(params.imu_preintegration.correction_rotation_sigma,) * 3
+        + (params.imu_preintegration.correction_translation_sigma,) * 3,
     )

@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.special import expit
 
 if TYPE_CHECKING:
     from ..config import IntervalPolicyParams, Params
@@ -372,8 +371,10 @@ def sigmoid_interval(x: float | np.ndarray, min_interval: float, max_interval: f
 
     ``x -> +inf`` gives ``I_min``, ``x -> -inf`` gives ``I_max``, ``x = -beta`` the midpoint.
     """
-    # expit(-u) == 1 / (1 + exp(u)) without overflow for large u
-    return min_interval + (max_interval - min_interval) * expit(-alpha * (np.asarray(x) + beta))
+    # 1 / (1 + exp(u)) as exp(-log(1 + exp(u))): no overflow for large u (and no scipy import,
+    # 0.5-1 s of CPU at the start of every node that loads the policies)
+    u = alpha * (np.asarray(x, dtype=float) + beta)
+    return min_interval + (max_interval - min_interval) * np.exp(-np.logaddexp(0.0, u))
 
 
 class AdaptiveIntervalPolicy(IntervalPolicy):

@@ -1,8 +1,10 @@
 """Keyframes of map optimization: poses, their downsampled feature clouds, and the selection of
 the surrounding keyframes that make the local map (LIO-SAM's extractSurroundingKeyFrames).
 
-Clouds are stored once, in the lidar frame, as float32 (memory grows with the number of
-keyframes, not scans); their map-frame copies are cached for the most recently used
+Clouds are stored once, in the lidar frame, as int16 coordinates on a 5 mm grid (+-163 m; a
+cloud reaching farther stays float32), half the bytes of float32: memory grows with the
+number of keyframes, not scans, and the 2.5 mm rounding is far below the map's 0.2-0.4 m voxels
+and a lidar's range noise; their map-frame copies are cached for the most recently used
 ``cache_limit`` keyframes (the local map's and loop closure's working set; a miss costs one
 transform of a few thousand points, ~0.1 ms) and dropped when the poses change (a loop closure
 or GPS correction). So a long run holds one copy of every keyframe cloud plus a bounded cache,
@@ -32,9 +34,28 @@ def keyframe_needed(last_keyframe_pose: np.ndarray | None, pose: np.ndarray, *,
     return bool(np.linalg.norm(rel[:3, 3]) >= dist_threshold or np.any(np.abs(rpy) >= angle_threshold))
 
 
+# Keyframe cloud storage grid (m per int16 step)
+CLOUD_STEP = 0.005
+_INT16_REACH = CLOUD_STEP * np.iinfo(np.int16).max
+
+
+def _pack(points: np.ndarray) -> np.ndarray:
+    """int16 grid coordinates of a lidar-frame cloud, or float32 when it reaches too far."""
+    pts = np.asarray(points, dtype=np.float32)
+    if pts.size and float(np.abs(pts).max()) >= _INT16_REACH:
+        return pts
+    return np.rint(pts * (1.0 / CLOUD_STEP)).astype(np.int16)
+
+
+def _unpack(stored: np.ndarray) -> np.ndarray:
+    if stored.dtype == np.int16:
+        return stored.astype(np.float32) * np.float32(CLOUD_STEP)
+    return stored
+
+
 @dataclass
 class _Clouds:
-    corner: np.ndarray  # (N, 3) float32, lidar frame
+    corner: np.ndarray  # (N, 3) lidar frame, int16 grid (see _pack) or float32
     surf: np.ndarray
 
 
@@ -67,8 +88,7 @@ class KeyframeStore:
     def add(self, stamp: float, pose: np.ndarray, corner: np.ndarray, surf: np.ndarray) -> int:
         self._poses = np.concatenate([self._poses, np.asarray(pose, dtype=float)[None]], axis=0)
         self._stamps.append(float(stamp))
-        self._clouds.append(_Clouds(np.asarray(corner, dtype=np.float32),
-                                    np.asarray(surf, dtype=np.float32)))
+        self._clouds.append(_Clouds(_pack(corner), _pack(surf)))
         self.version += 1
         return len(self._stamps) - 1
 
@@ -85,8 +105,9 @@ class KeyframeStore:
             self.version += 1
 
     def clouds(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """Corner and surface cloud of a keyframe in its lidar frame (float32)."""
         c = self._clouds[index]
-        return c.corner, c.surf
+        return _unpack(c.corner), _unpack(c.surf)
 
     def map_clouds(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         """Corner and surface cloud of a keyframe in the map frame (cached, least recently used
@@ -97,10 +118,10 @@ class KeyframeStore:
         else:
             while len(self._map_cache) >= self._cache_limit:
                 del self._map_cache[next(iter(self._map_cache))]
-            c = self._clouds[index]
+            corner, surf = self.clouds(index)
             t = self._poses[index]
-            hit = (transform_points(t, c.corner).astype(np.float32),
-                   transform_points(t, c.surf).astype(np.float32))
+            hit = (transform_points(t, corner).astype(np.float32),
+                   transform_points(t, surf).astype(np.float32))
             self._map_cache[index] = hit
         return hit
 

@@ -213,9 +213,19 @@ def _round_half_away(v: np.ndarray) -> np.ndarray:
 def azimuth_columns(xyz: np.ndarray, horizon_scan: int) -> np.ndarray:
     """LIO-SAM's column of each point for spinning lidars (Velodyne, Ouster): column 0 at the
     back, increasing clockwise seen from above."""
-    horizon_angle = np.degrees(np.arctan2(xyz[:, 0], xyz[:, 1]))
-    col = -_round_half_away((horizon_angle - 90.0) / (360.0 / horizon_scan)) + horizon_scan // 2
-    col = np.where(col >= horizon_scan, col - horizon_scan, col)
+    # in place (a scan's worth of temporaries costs as much as the arithmetic): the same as
+    # -_round_half_away((degrees(arctan2(x, y)) - 90) / (360 / horizon_scan)) + horizon_scan // 2
+    v = np.arctan2(xyz[:, 0], xyz[:, 1])
+    np.degrees(v, out=v)
+    v -= 90.0
+    v /= 360.0 / horizon_scan
+    col = np.abs(v)
+    col += 0.5
+    np.floor(col, out=col)
+    col *= np.sign(v)
+    np.negative(col, out=col)
+    col += horizon_scan // 2
+    col[col >= horizon_scan] -= horizon_scan
     return col.astype(np.int64)
 
 

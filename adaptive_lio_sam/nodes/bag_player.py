@@ -34,8 +34,16 @@ from rosgraph_msgs.msg import Clock
 
 from ..bagio import BagError, BagMessage, BagReader, format_info, header_stamp_ns
 from ..conversions import ns_to_stamp, stamp_to_ns
-from ..playback import AwaitAck, ScanTiming, StampPeriod, cloud_sweep_end, imu_margin, lossless_schedule
-from .base import run_node
+from ..playback import (
+    AwaitAck,
+    ScanTiming,
+    StampPeriod,
+    bag_imu_period,
+    cloud_sweep_end,
+    imu_margin,
+    lossless_schedule,
+)
+from .base import exit_process, run_node
 from .player_plan import (
     CLOCK_QOS,
     CLOCK_TOPIC,
@@ -331,11 +339,7 @@ class BagPlayer(Node):
     def _margin(self) -> float:
         """IMU past a sweep's end that its scan waits for: ``--lossless-lead``, at least 1.5
         periods of the bag's IMU."""
-        info = self.plan.info
-        periods = [(info.end_ns - info.start_ns) * 1e-9 / (t.count - 1)
-                   for name, t in info.topics.items()
-                   if name in self.plan.topics and t.msgtype == "sensor_msgs/msg/Imu" and t.count > 1]
-        return imu_margin(self.options.lossless_lead, max(periods) if periods else None)
+        return imu_margin(self.options.lossless_lead, bag_imu_period(self.plan.info, self.plan.topics))
 
     def _publish(self, msg: BagMessage) -> None:
         if self._clock_pub is not None and msg.log_time_ns > self._last_clock_ns:
@@ -476,4 +480,4 @@ def main(args: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

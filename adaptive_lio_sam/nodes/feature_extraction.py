@@ -18,13 +18,14 @@ from ..conversions import (
     CloudLayoutError,
     cloud_info_to_msgs,
     msgs_to_cloud_info,
+    stamp_from_cdr,
     stamp_to_ns,
     xyz_to_pointcloud2,
 )
 from ..core.cloud_info import LABEL_EDGE, LABEL_SURFACE
 from ..core.features import get_feature_extractor
 from ..core.stamp_pairing import ExactStampPairer
-from .base import QOS_INTERNAL, ScanStatusReporter, declare_params, run_node, write_node_summary
+from .base import QOS_INTERNAL, ScanStatusReporter, declare_params, exit_process, run_node, write_node_summary
 
 __all__ = ["FeatureExtractionNode", "main"]
 
@@ -40,7 +41,10 @@ class FeatureExtractionNode(Node):
         self.pairer = ExactStampPairer(max_pending=20)
         self._reported_unpaired = 0
         self.counters: dict[str, int] = {"extracted": 0, "dropped": 0}
-        self.create_subscription(PointCloud2, topics.DESKEW_CLOUD_INFO, self._on_cloud, QOS_INTERNAL)
+        # the cloud arrives serialized and is read as a view of its bytes (conversions), and the
+        # feature cloud leaves as bytes: no rclpy message conversion of ~0.7 MB per scan
+        self.create_subscription(PointCloud2, topics.DESKEW_CLOUD_INFO, self._on_cloud, QOS_INTERNAL,
+                                 raw=True)
         self.create_subscription(DiagnosticArray, topics.DESKEW_CLOUD_INFO + topics.META_SUFFIX,
                                  self._on_meta, QOS_INTERNAL)
         self.pub_cloud = self.create_publisher(PointCloud2, topics.FEATURE_CLOUD_INFO, QOS_INTERNAL)
@@ -52,8 +56,8 @@ class FeatureExtractionNode(Node):
             f"feature extraction ready: edgeThreshold {p.edgeThreshold}, surfThreshold "
             f"{p.surfThreshold}, odometrySurfLeafSize {p.odometrySurfLeafSize}")
 
-    def _on_cloud(self, msg: PointCloud2) -> None:
-        pair = self.pairer.add_first(stamp_to_ns(msg.header.stamp), msg)
+    def _on_cloud(self, data: bytes) -> None:
+        pair = self.pairer.add_first(stamp_from_cdr(data), data)
         self._report_unpaired()
         if pair is not None:
             self._on_pair(*pair)
@@ -76,8 +80,8 @@ class FeatureExtractionNode(Node):
         self.status.report(stamp_ns, "dropped", reason=reason, terminal=True, level=DiagnosticStatus.WARN)
         self.get_logger().warning(f"scan {stamp_ns * 1e-9:.3f} dropped: {reason}", throttle_duration_sec=2.0)
 
-    def _on_pair(self, cloud: PointCloud2, meta: DiagnosticArray) -> None:
-        stamp_ns = stamp_to_ns(cloud.header.stamp)
+    def _on_pair(self, cloud: bytes, meta: DiagnosticArray) -> None:
+        stamp_ns = stamp_to_ns(meta.header.stamp)    # the pair's key: the cloud's stamp too
         try:
             ci = msgs_to_cloud_info(cloud, meta)
             result = self.extractor.extract(ci)
@@ -85,7 +89,7 @@ class FeatureExtractionNode(Node):
             self._drop(stamp_ns, f"unusable cloud info: {exc}")
             return
         fc = result.feature_cloud
-        out_cloud, out_meta = cloud_info_to_msgs(fc)
+        out_cloud, out_meta = cloud_info_to_msgs(fc, serialized=True)
         self.pub_cloud.publish(out_cloud)
         self.pub_meta.publish(out_meta)
         if self.pub_corner.get_subscription_count():
@@ -106,4 +110,4 @@ def main(args=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_process(main())

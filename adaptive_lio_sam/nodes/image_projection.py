@@ -21,8 +21,8 @@ from ..conversions import (
     CloudLayoutError,
     cloud_info_to_msgs,
     gate_horizon_from_msg,
-    imu_to_sample,
-    odometry_to_pose,
+    imu_from_cdr,
+    odometry_from_cdr,
     pointcloud2_to_array,
     stamp_to_ns,
 )
@@ -41,6 +41,7 @@ from .base import (
     QOS_SENSOR,
     ScanStatusReporter,
     declare_params,
+    exit_process,
     run_node,
     write_node_summary,
 )
@@ -58,8 +59,11 @@ class ImageProjectionNode(Node):
         self.pipeline: ImageProjectionPipeline = get_image_projection_pipeline(p)
         self.status = ScanStatusReporter(self)
         self.create_subscription(PointCloud2, p.pointCloudTopic, self._on_cloud, QOS_SENSOR)
-        self.create_subscription(Imu, p.imuTopic, self._on_imu, QOS_IMU)
-        self.create_subscription(Odometry, topics.imu_incremental_topic(p.odomTopic), self._on_odom, QOS_IMU)
+        # IMU-rate inputs arrive serialized and are read straight from their bytes (conversions:
+        # a few us per message instead of rclpy's ~0.1-0.2 ms of message objects)
+        self.create_subscription(Imu, p.imuTopic, self._on_imu, QOS_IMU, raw=True)
+        self.create_subscription(Odometry, topics.imu_incremental_topic(p.odomTopic), self._on_odom,
+                                 QOS_IMU, raw=True)
         self.pub_cloud = self.create_publisher(PointCloud2, topics.DESKEW_CLOUD_INFO, QOS_INTERNAL)
         self.pub_meta = self.create_publisher(DiagnosticArray, topics.DESKEW_CLOUD_INFO + topics.META_SUFFIX,
                                               QOS_INTERNAL)
@@ -75,8 +79,8 @@ class ImageProjectionNode(Node):
             f"cloud '{p.pointCloudTopic}', IMU '{p.imuTopic}'")
 
     # ------------------------------------------------------------------ inputs
-    def _on_imu(self, msg: Imu) -> None:
-        sample = imu_to_sample(msg)
+    def _on_imu(self, data: bytes) -> None:
+        _, sample = imu_from_cdr(data)
         if sample.quat is None and not self._warned_6axis:
             self._warned_6axis = True
             self.get_logger().warning(
@@ -91,8 +95,8 @@ class ImageProjectionNode(Node):
             return
         self._publish(self.pipeline.poll(time.monotonic()))
 
-    def _on_odom(self, msg: Odometry) -> None:
-        t, pose = odometry_to_pose(msg)
+    def _on_odom(self, data: bytes) -> None:
+        t, pose, _ = odometry_from_cdr(data)
         if not self.pipeline.add_odometry(t, pose, now=time.monotonic()):
             self.get_logger().warning(
                 f"IMU odometry at {t:.6f} s rejected (time not increasing or pose not finite)",
@@ -138,7 +142,7 @@ class ImageProjectionNode(Node):
                                    level=DiagnosticStatus.WARN, kind=o.kind)
                 self.get_logger().warning(f"scan {stamp:.3f} dropped: {o.reason}", throttle_duration_sec=2.0)
                 continue
-            cloud, meta = cloud_info_to_msgs(o.cloud_info)
+            cloud, meta = cloud_info_to_msgs(o.cloud_info, serialized=True)
             self.pub_cloud.publish(cloud)
             self.pub_meta.publish(meta)
             s = o.stats
@@ -178,4 +182,4 @@ def main(args=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_process(main())

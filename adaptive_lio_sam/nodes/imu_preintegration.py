@@ -9,8 +9,6 @@ path of recent fused poses (``lio_sam/imu/path``), and /tf when tf2_ros is insta
 """
 from __future__ import annotations
 
-import math
-import sys
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -24,17 +22,22 @@ from sensor_msgs.msg import Imu
 
 from .. import topics
 from ..conversions import (
-    imu_to_sample,
+    OdometryEncoder,
+    imu_from_cdr,
     ns_to_stamp,
-    odometry_msg,
-    odometry_to_pose,
+    odometry_from_cdr,
     path_msg,
     pose_to_msg,
-    stamp_to_ns,
 )
 from ..core.imu_frame import get_imu_extrinsics, imu_arrays_to_lidar
-from ..core.imu_preintegration import ImuInputError, ImuOdometry, TransformFusion, get_imu_preintegrator
-from .base import QOS_IMU, QOS_INTERNAL, declare_params, run_node, write_node_summary
+from ..core.imu_preintegration import (
+    ImuInputError,
+    ImuOdometry,
+    OdometryThinning,
+    TransformFusion,
+    get_imu_preintegrator,
+)
+from .base import QOS_IMU, QOS_INTERNAL, declare_params, exit_process, run_node, write_node_summary
 
 try:  # tf2_ros is not on PyPI; the odometry messages carry the same transform
     from geometry_msgs.msg import TransformStamped
@@ -66,14 +69,17 @@ class ImuPreintegrationNode(Node):
         self._last_path_t = -np.inf
         self._lidar_t = -np.inf
 
-        self.create_subscription(Imu, p.imuTopic, self._on_imu, QOS_IMU)
+        # Inputs arrive serialized and are read from their bytes, outputs are written as bytes
+        # (conversions: a few us per message where rclpy's message objects cost 0.1-0.4 ms)
+        self.create_subscription(Imu, p.imuTopic, self._on_imu, QOS_IMU, raw=True)
         # served before the IMU (nodes/spin.py): what makes lossless runs repeatable
         self.spin_priority = (self.create_subscription(
-            Odometry, topics.MAPPING_ODOMETRY_INCREMENTAL, self._on_correction, QOS_INTERNAL),)
-        self.create_subscription(Odometry, topics.MAPPING_ODOMETRY, self._on_mapping_odometry, QOS_INTERNAL)
-        rate = p.imu_preintegration.incremental_odometry_rate
-        self._incremental_period = 1.0 / rate if rate > 0 else 0.0
-        self._last_incremental_t = -math.inf
+            Odometry, topics.MAPPING_ODOMETRY_INCREMENTAL, self._on_correction, QOS_INTERNAL,
+            raw=True),)
+        self.create_subscription(Odometry, topics.MAPPING_ODOMETRY, self._on_mapping_odometry,
+                                 QOS_INTERNAL, raw=True)
+        self._odometry = OdometryEncoder(p.odometryFrame, p.lidarFrame)
+        self._thinning = OdometryThinning(p.imu_preintegration.incremental_odometry_rate)
         self.pub_incremental = self.create_publisher(Odometry, topics.imu_incremental_topic(p.odomTopic),
                                                      QOS_IMU_ODOMETRY)
         self.pub_fused = self.create_publisher(Odometry, p.odomTopic, QOS_IMU_ODOMETRY)
@@ -91,10 +97,10 @@ class ImuPreintegrationNode(Node):
             f"'{topics.imu_incremental_topic(p.odomTopic)}' and '{p.odomTopic}'")
 
     # ------------------------------------------------------------------ IMU
-    def _on_imu(self, msg: Imu) -> None:
+    def _on_imu(self, data: bytes) -> None:
         cpu0 = time.thread_time()
         self.imu_messages += 1
-        sample = imu_to_sample(msg)
+        stamp_ns, sample = imu_from_cdr(data)
         # preintegration needs no orientation: 6-axis IMUs work the same
         acc, gyr, _ = imu_arrays_to_lidar(self.extrinsics, sample.acc[None], sample.gyr[None])
         gaps = self.core.stats["imu_gaps"]
@@ -111,28 +117,26 @@ class ImuPreintegrationNode(Node):
                 "bag replayed faster than the pipeline runs); the integration holds the next "
                 "sample over the gap", throttle_duration_sec=5.0)
         if odom is not None:
-            self._publish(stamp_to_ns(msg.header.stamp), odom)
+            self._publish(stamp_ns, odom)
         self.imu_cpu_s += time.thread_time() - cpu0
 
     def _publish(self, stamp_ns: int, odom: ImuOdometry) -> None:
         p = self.params
-        msg = odometry_msg(stamp_ns, p.odometryFrame, p.lidarFrame, odom.pose, odom.body_twist())
+        twist = None
         # The incremental odometry only feeds image projection (deskew and initial guess, which
         # interpolate it at a scan's start and end: at 50 Hz and 1 m/s^2 the interpolation
         # error is below 0.1 mm): at most incremental_odometry_rate, because every message costs
         # CPU in both processes and lies on the path of every scan in lossless replay
-        period = self._incremental_period
-        if period == 0.0 or odom.t - self._last_incremental_t >= period - 1e-4:
-            self._last_incremental_t = odom.t
-            self.pub_incremental.publish(msg)
+        if self._thinning.keep(stamp_ns):
+            twist = odom.body_twist()
+            self.pub_incremental.publish(self._odometry.encode(stamp_ns, odom.pose, twist))
         fused = self.fusion.add(odom)
         if fused is None:
             return
         if self.pub_fused.get_subscription_count():
-            # publish() has serialized the message: reuse it with the fused pose (same stamp,
-            # frames and twist), which halves the message-building cost at IMU rate
-            msg.pose.pose = pose_to_msg(fused)
-            self.pub_fused.publish(msg)
+            # the same stamp, frames and twist with the fused pose
+            twist = odom.body_twist() if twist is None else twist
+            self.pub_fused.publish(self._odometry.encode(stamp_ns, fused, twist))
         if self._tf is not None:  # pragma: no cover - needs tf2_ros
             self._broadcast_tf(stamp_ns, fused)
         if odom.t - self._last_path_t > PATH_PERIOD:
@@ -156,11 +160,11 @@ class ImuPreintegrationNode(Node):
         self._tf.sendTransform(t)
 
     # ------------------------------------------------------------------ lidar odometry
-    def _on_correction(self, msg: Odometry) -> None:
+    def _on_correction(self, data: bytes) -> None:
         self.corrections_received += 1
-        t, pose = odometry_to_pose(msg)
+        t, pose, covariance = odometry_from_cdr(data)
         # LIO-SAM's mark of a degenerate scan-to-map result
-        degenerate = int(msg.pose.covariance[0]) == 1
+        degenerate = int(covariance[0]) == 1
         try:
             result = self.core.add_lidar_odometry(t, pose, degenerate=degenerate)
         except ImuInputError as exc:
@@ -180,9 +184,9 @@ class ImuPreintegrationNode(Node):
         else:
             self.get_logger().info(f"IMU preintegration initialized at t={t:.3f}")
 
-    def _on_mapping_odometry(self, msg: Odometry) -> None:
+    def _on_mapping_odometry(self, data: bytes) -> None:
         self.mapping_odometries_received += 1
-        t, pose = odometry_to_pose(msg)
+        t, pose, _ = odometry_from_cdr(data)
         self._lidar_t = t
         self.fusion.set_lidar_odometry(t, pose)
 
@@ -212,4 +216,4 @@ def main(args: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -11,7 +11,6 @@ never touches the pose graph; the mapping gate applies the latest interval.
 """
 from __future__ import annotations
 
-import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -29,7 +28,7 @@ from ..core.interval_policy import (
     make_interval_policy,
     pose_covariance_traces,
 )
-from .base import QOS_INTERNAL, QOS_LATCHED, declare_params, run_node
+from .base import QOS_INTERNAL, QOS_LATCHED, declare_params, exit_process, run_node
 
 __all__ = ["IntervalPolicyNode", "main"]
 
@@ -128,4 +127,4 @@ def main(args: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -38,19 +38,28 @@ from ..conversions import (
     odometry_msg,
     path_msg,
     pose_covariance_msg,
+    stamp_from_cdr,
     stamp_to_ns,
     xyz_to_pointcloud2,
 )
 from ..core.cloud_info import LABEL_EDGE, LABEL_SURFACE
+from ..core.divergence import WARNING_RULES
 from ..core.interval_policy import make_interval_policy
 from ..core.map_optimization import CycleResult, cycle_signals, map_optimizer_from_params
 from ..core.mapping_gate import GateHorizon, MappingGate
 from ..core.stamp_pairing import ExactStampPairer
 from ..core.voxel import voxel_downsample
-from ..pipeline import mapping_cycle_row
-from ..run_results import save_mapping_results
+from ..run_results import mapping_cycle_row, save_mapping_results
 from ..runfolder import RunFolder
-from .base import QOS_INTERNAL, QOS_LATCHED, QOS_SENSOR, ScanStatusReporter, declare_params, run_node
+from .base import (
+    QOS_INTERNAL,
+    QOS_LATCHED,
+    QOS_SENSOR,
+    ScanStatusReporter,
+    declare_params,
+    exit_process,
+    run_node,
+)
 
 # How long a processed scan's terminal status waits for the interval policy's answer (its
 # answers take a few ms)
@@ -84,7 +93,9 @@ class MapOptimizationNode(Node):
         self._saved_once = False
 
         self._pairer = ExactStampPairer(max_pending=20)
-        self.create_subscription(PointCloud2, topics.FEATURE_CLOUD_INFO, self._on_cloud, QOS_INTERNAL)
+        # read as a view of the serialized bytes (conversions): no rclpy message conversion
+        self.create_subscription(PointCloud2, topics.FEATURE_CLOUD_INFO, self._on_cloud, QOS_INTERNAL,
+                                 raw=True)
         self.create_subscription(DiagnosticArray, topics.FEATURE_CLOUD_INFO + topics.META_SUFFIX,
                                  self._on_meta, QOS_INTERNAL)
         self.create_subscription(NavSatFix, p.gpsTopic, self._on_gps, QOS_SENSOR)
@@ -121,8 +132,8 @@ class MapOptimizationNode(Node):
             f"saving to {self._out_dir}")
 
     # ------------------------------------------------------------------ inputs
-    def _on_cloud(self, msg: PointCloud2) -> None:
-        pair = self._pairer.add_first(stamp_to_ns(msg.header.stamp), msg)
+    def _on_cloud(self, data: bytes) -> None:
+        pair = self._pairer.add_first(stamp_from_cdr(data), data)
         if pair is not None:
             self._on_pair(*pair)
 
@@ -131,9 +142,9 @@ class MapOptimizationNode(Node):
         if pair is not None:
             self._on_pair(*pair)
 
-    def _on_pair(self, cloud: PointCloud2, meta: DiagnosticArray) -> None:
+    def _on_pair(self, cloud: bytes, meta: DiagnosticArray) -> None:
         self._scans["received"] += 1
-        stamp_ns = stamp_to_ns(cloud.header.stamp)
+        stamp_ns = stamp_to_ns(meta.header.stamp)    # the pair's key: the cloud's stamp too
         try:
             ci = msgs_to_cloud_info(cloud, meta)
         except CloudLayoutError as exc:
@@ -212,7 +223,10 @@ class MapOptimizationNode(Node):
         loop_ms = self._maybe_detect_loop(ci.stamp)
         self._scans["processed"] += 1
         for ev in res.divergence:
-            self.get_logger().error(f"track lost at {ev.stamp:.3f} ({ev.rule}): {ev.evidence}")
+            if ev.rule in WARNING_RULES:
+                self.get_logger().warning(f"at {ev.stamp:.3f} ({ev.rule}): {ev.evidence}")
+            else:
+                self.get_logger().error(f"track lost at {ev.stamp:.3f} ({ev.rule}): {ev.evidence}")
         for lc in res.loops:
             self.get_logger().info(
                 f"loop closure: keyframe {lc.index_from} -> {lc.index_to}, fitness {lc.fitness:.3f}")
@@ -358,4 +372,4 @@ def main(args=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_process(main())

@@ -16,11 +16,15 @@ Subscriptions keep rclpy's semantics that matter here: messages of one subscript
 delivered in order, one callback at a time, on the spinning thread; exceptions propagate.
 
 A node may name ``spin_priority`` subscriptions (an attribute, a sequence of its subscriptions):
-their messages are taken before those of the others, and again between any two messages of the
-others. IMU preintegration names its corrections: a correction published before the IMU that
-follows it (lossless replay releases that IMU only after the scan's correction) is then applied
-before that IMU whatever the two processes' timing, where draining the IMU queue first made the
-IMU odometry, and so the next scans' deskew, depend on which message won the wake-up.
+their messages are delivered in publication order (the messages' source timestamps, one host
+clock) with the messages of the other subscriptions, whatever queue the wake-up finds filled
+first. A taken priority message waits until a message of the others published after it is
+taken, or ``hold_limit`` s of wall time. IMU preintegration names its corrections: in lossless
+replay the IMU the player released before a scan's acknowledgement (the lead past its sweep)
+goes before the scan's correction and the IMU after the acknowledgement after it, as in the
+offline pipeline, even when IMU preintegration is behind on its IMU queue. (Serving the
+corrections first, as before, was right for the IMU after the acknowledgement and wrong for
+lead IMU still queued: about 1 in 5 tiny-bag runs with the 10 cm correspondence reuse differed.)
 """
 from __future__ import annotations
 
@@ -32,6 +36,13 @@ from rclpy.node import Node
 from rclpy.subscription import Subscription
 
 __all__ = ["DrainingSpinner", "MAX_TAKES_PER_WAKE"]
+
+
+def _source_stamp(taken: tuple) -> int:
+    """The publication time (ns, the publisher's host clock) of a taken message; 0 when the
+    middleware gives none (the message then counts as published before any other)."""
+    info = taken[1] if len(taken) > 1 else None
+    return int(info.get("source_timestamp", 0) or 0) if isinstance(info, dict) else 0
 
 MAX_TAKES_PER_WAKE = 500
 
@@ -51,6 +62,9 @@ class DrainingSpinner:
         self._wait_set = None
         self._subscriptions: list[tuple[int, Subscription, bool]] = []
         self._priority: list[tuple[int, Subscription, bool]] = []
+        # taken priority messages not yet delivered: (source stamp ns, taken at, entry, taken)
+        self._held: list[tuple[int, float, tuple[int, Subscription, bool], tuple]] = []
+        self.hold_limit = 0.2
 
     def _entity_layout(self) -> tuple:
         n = self._node
@@ -103,22 +117,31 @@ class DrainingSpinner:
             ws.add_service(srv.handle)
         for cli in clients:
             ws.add_client(cli.handle)
+        if self._held:   # wake up in time to release a held message
+            timeout_sec = min(timeout_sec,
+                              max(0.0, self.hold_limit - (time.monotonic() - self._held[0][1])))
         ws.wait(max(0, int(timeout_sec * 1e9)))
 
         ready_subs = set(ws.get_ready_entities("subscription"))
         priority = self._priority
-        for entry in priority:
-            if entry[0] in ready_subs:
-                self._drain(entry)
+        if priority:
+            self._hold_priority()
         for entry in self._subscriptions:
             if entry[0] not in ready_subs or entry in priority:
                 continue
             # bounded, so that a queue refilled as fast as it drains cannot starve the timers
             for _ in range(MAX_TAKES_PER_WAKE):
-                if not self._take_one(entry):
+                taken = self._take(entry)
+                if taken is None:
                     break
-                for first in priority:   # one failed take when nothing came (a few us)
-                    self._drain(first)
+                if priority:   # one failed take per priority subscription when nothing came
+                    self._hold_priority()
+                    self._release_held(_source_stamp(taken))
+                self._deliver(entry, taken)
+        if self._held:
+            now = time.monotonic()
+            while self._held and now - self._held[0][1] >= self.hold_limit:
+                self._release_held(self._held[0][0] + 1)
 
         others_ready = (ws.get_ready_entities("timer") or ws.get_ready_entities("service")
                         or ws.get_ready_entities("client"))
@@ -130,26 +153,40 @@ class DrainingSpinner:
             self._executor.spin_once(timeout_sec=0)
 
     @staticmethod
-    def _take_one(entry: tuple[int, Subscription, bool]) -> bool:
-        """Take one message of the subscription and run its callback; False when none was
-        waiting."""
+    def _take(entry: tuple[int, Subscription, bool]) -> tuple | None:
+        """One message of the subscription and its info, None when none was waiting."""
+        sub = entry[1]
+        return sub.handle.take_message(sub.msg_type, sub.raw)
+
+    @staticmethod
+    def _deliver(entry: tuple[int, Subscription, bool], taken: tuple) -> None:
         _, sub, with_info = entry
-        taken = sub.handle.take_message(sub.msg_type, sub.raw)
-        if taken is None:
-            return False
         if with_info:
             sub.callback(*taken)
         else:
             sub.callback(taken[0])
-        return True
 
-    @classmethod
-    def _drain(cls, entry: tuple[int, Subscription, bool]) -> None:
-        for _ in range(MAX_TAKES_PER_WAKE):
-            if not cls._take_one(entry):
-                return
+    def _hold_priority(self) -> None:
+        """Take every waiting priority message into the held list (publication order)."""
+        added = False
+        for entry in self._priority:
+            for _ in range(MAX_TAKES_PER_WAKE):
+                taken = self._take(entry)
+                if taken is None:
+                    break
+                self._held.append((_source_stamp(taken), time.monotonic(), entry, taken))
+                added = True
+        if added:
+            self._held.sort(key=lambda h: h[0])
+
+    def _release_held(self, before_ns: int) -> None:
+        """Deliver the held messages published before ``before_ns``."""
+        while self._held and self._held[0][0] < before_ns:
+            _, _, entry, taken = self._held.pop(0)
+            self._deliver(entry, taken)
 
     def close(self) -> None:
+        self._held = []
         self._handles.close()
         self._seen = None
         self._subscriptions = []

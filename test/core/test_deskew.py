@@ -290,3 +290,59 @@ def test_gravity_gives_roll_and_pitch_of_a_sensor_at_rest():
         r = rpy_to_rot(roll, pitch, 0.7)          # yaw is not observable from gravity
         f = r.T @ np.array([0.0, 0.0, 9.81])      # gravity reaction in the sensor frame
         assert np.allclose(gravity_roll_pitch(f), (roll, pitch), atol=1e-12)
+
+
+def test_in_place_deskew_is_the_textbook_formula_bit_for_bit():
+    """SweepMotion.apply evaluates Rodrigues and the knot interpolation in place (the front
+    end's hot path); it must give exactly the plain expressions it replaced: R_seg exp(f w) p
+    + t0 + f (t1 - t0), with the small-angle series or the trigonometric form."""
+    from adaptive_lio_sam.core.deskew import _SERIES_MAX_ANGLE
+    from adaptive_lio_sam.core.geometry import so3_exp
+
+    rng = np.random.default_rng(5)
+    for spread in (0.01, 0.5):                   # series branch, then sin / cos branch
+        times = np.sort(rng.uniform(-0.1, 0.1, 12))
+        rot = so3_exp(rng.normal(0.0, spread, (12, 3)))
+        trans = rng.normal(0.0, 1.0, (12, 3))
+        motion = SweepMotion(times, rot, trans)
+        xyz = rng.normal(0.0, 10.0, (4000, 3))
+        t = rng.uniform(-0.12, 0.12, 4000)
+        seg = np.clip(np.searchsorted(times, t, side="right") - 1, 0, times.shape[0] - 2)
+        frac = np.clip((t - times[seg]) / (times[seg + 1] - times[seg]), 0.0, 1.0)
+        w = motion._segment_rotvec[seg] * frac[:, None]
+        wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
+        px, py, pz = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+        theta2 = wx * wx + wy * wy + wz * wz
+        if theta2.max() < _SERIES_MAX_ANGLE ** 2:
+            a = 1.0 - theta2 * (1.0 / 6.0 - theta2 / 120.0)
+            b = 0.5 - theta2 * (1.0 / 24.0 - theta2 / 720.0)
+        else:
+            small = theta2 < 1e-12                 # points at a knot (frac 0)
+            theta = np.sqrt(np.where(small, 1.0, theta2))
+            a = np.where(small, 1.0 - theta2 / 6.0, np.sin(theta) / theta)
+            b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(theta)) / (theta * theta))
+        cx, cy, cz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
+        q = (px + a * cx + b * (wy * cz - wz * cy), py + a * cy + b * (wz * cx - wx * cz),
+             pz + a * cz + b * (wx * cy - wy * cx))
+        r = rot[seg]
+        want = np.empty_like(xyz)
+        for i in range(3):
+            want[:, i] = r[:, i, 0] * q[0] + r[:, i, 1] * q[1] + r[:, i, 2] * q[2]
+        want += trans[seg] + frac[:, None] * (trans[seg + 1] - trans[seg])
+        assert motion.apply(xyz, t).tobytes() == want.tobytes()
+
+
+def test_pose_at_of_one_segment_is_the_batched_result():
+    """pose_at before the motion's per-segment rotation vectors exist computes only its own
+    segment's (a rebased motion needs no other): the same numbers as from the whole batch."""
+    from adaptive_lio_sam.core.geometry import so3_exp
+
+    rng = np.random.default_rng(11)
+    for spread in (0.001, 0.05, 1.0):
+        times = np.cumsum(rng.uniform(0.001, 0.01, 25)) - 0.05
+        rot = so3_exp(rng.normal(0.0, spread, (25, 3)))
+        trans = rng.normal(0.0, 1.0, (25, 3))
+        for t in rng.uniform(times[0] - 0.01, times[-1] + 0.01, 20):
+            lazy, batched = SweepMotion(times, rot, trans), SweepMotion(times, rot, trans)
+            assert batched._segment_rotvec.shape == (24, 3)     # the whole batch, first
+            assert lazy.pose_at(t).tobytes() == batched.pose_at(t).tobytes()

@@ -421,3 +421,43 @@ def test_single_rotation_quaternion_matches_the_batch_path() -> None:
     rots = np.concatenate([rots, np.stack(special)])
     one_by_one = np.stack([geometry.rot_to_quat(r) for r in rots])
     np.testing.assert_allclose(one_by_one, geometry.rot_to_quat(rots), atol=1e-15)
+
+
+def test_odometry_thinning_keeps_the_same_stamps_whatever_sample_it_starts_at():
+    """At 50 Hz from a 200 Hz IMU: the first stamp of each 20 ms bin. Starting one, two or three
+    samples later (a correction that reached the node a message late) gives the same stamps
+    from the next bin on; a phase counted from the first sample shifted every later stamp."""
+    from adaptive_lio_sam.core.imu_preintegration import OdometryThinning
+
+    stamps = 1_700_000_000_000_000_000 + np.arange(400) * 5_000_000
+    runs = []
+    for start in range(4):
+        thin = OdometryThinning(50.0)
+        runs.append([int(s) for s in stamps[start:] if thin.keep(int(s))])
+    later = [r[1:] for r in runs]
+    assert all(r == later[0] for r in later)
+    assert np.all(np.diff(later[0]) == 20_000_000) and later[0][0] % 20_000_000 == 0
+    keep_all = OdometryThinning(0.0)
+    assert all(keep_all.keep(int(s)) for s in stamps[:10])
+
+
+def test_the_correction_sigmas_of_the_parameters_set_how_far_a_lidar_pose_pulls() -> None:
+    # the same 0.3 m error in one lidar pose: a tighter correction sigma pulls the estimate
+    # further towards it (the parameters reach the estimator through get_imu_preintegrator)
+    offsets = {}
+    for sigma in (0.1, 0.02):
+        params = Params()
+        params.imu_preintegration.correction_translation_sigma = sigma
+        ref = get_imu_preintegrator(params)
+        est = ImuPreintegrator(**lidar_noise_params(
+            correction_sigmas=tuple(ref._correction_noise.sigmas())))
+        sim = Simulation(est)
+        sim.run(0.0, 3.1, pose_override=lambda t, pose: pose + np.pad([[0.0], [0.3], [0]], ((0, 1), (3, 0)))
+                if abs(t - 3.0) < 1e-9 else pose)
+        t, last = sim.results[-1]
+        assert t == pytest.approx(3.0) and last.status == "corrected"
+        offsets[sigma] = np.linalg.norm(last.state.pose[:3, 3] - sim.scenario.pose(t).translation())
+    # (measured 6.2 cm at 0.1 m, 8.1 cm at 0.02 m: the tighter earlier corrections also made
+    # the state more certain, so the pull grows less than the sigma shrinks); equal offsets
+    # would mean the parameter never reached the estimator
+    assert offsets[0.02] > offsets[0.1] + 0.01, offsets

@@ -569,3 +569,36 @@ def test_a_cloud_ten_times_larger_is_projected_with_its_extra_points_counted():
     out = p.add_scan(big, STAMP_NS)
     assert out[0].status == OUTCOME_DESKEWED
     assert out[0].stats.n_points == 16 * 900 and out[0].stats.n_duplicate_cell == 9 * 16 * 900
+
+
+def test_ranges_are_numpys_norm_bit_for_bit():
+    """The projector's range (a hot path) is np.linalg.norm's, bit for bit, at any scale and
+    memory layout: the range image, its features and the trajectory do not change with it."""
+    from adaptive_lio_sam.core.projection import _ranges
+
+    rng = np.random.default_rng(1)
+    for scale in (1e-3, 1.0, 120.0, 1e150):
+        xyz = rng.normal(0.0, scale, (5000, 3))
+        assert _ranges(xyz).tobytes() == np.linalg.norm(xyz, axis=1).tobytes()
+    xyz = np.asfortranarray(rng.normal(size=(100, 3)))
+    assert _ranges(xyz).tobytes() == np.linalg.norm(xyz, axis=1).tobytes()
+
+
+def test_azimuth_columns_are_lio_sams_formula_exactly():
+    """The in-place column formula equals LIO-SAM's written out (C++ round: half away from
+    zero), on random points, on the origin and on azimuths exactly half-way between columns."""
+    from adaptive_lio_sam.core.scan_geometry import azimuth_columns
+
+    def lio_sam(xyz, horizon_scan):
+        v = (np.degrees(np.arctan2(xyz[:, 0], xyz[:, 1])) - 90.0) / (360.0 / horizon_scan)
+        col = -(np.sign(v) * np.floor(np.abs(v) + 0.5)) + horizon_scan // 2
+        return np.where(col >= horizon_scan, col - horizon_scan, col).astype(np.int64)
+
+    rng = np.random.default_rng(2)
+    xyz = rng.normal(0.0, 10.0, (5000, 3))
+    xyz[:20, :2] = 0.0
+    half = np.radians(90.0 - (np.arange(-1800, 1800) + 0.5) * 0.2)
+    on_half = np.column_stack([np.sin(half), np.cos(half), np.zeros_like(half)])
+    for pts in (xyz, on_half, -on_half):
+        for horizon_scan in (1800, 1024):
+            assert np.array_equal(azimuth_columns(pts, horizon_scan), lio_sam(pts, horizon_scan))

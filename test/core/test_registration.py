@@ -101,13 +101,8 @@ def test_recovers_pose_with_scan_noise(seed):
         assert t_err < 0.02 and r_err < 0.1, (t_err, r_err, res.reason)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_reusing_correspondences_gives_the_same_pose_with_fewer_searches(seed, monkeypatch):
-    # Reused lines and planes are only valid while the scan points stay near where they were
-    # searched: with a 2 cm bound the neighbour sets a new search would find are the same, so
-    # the estimate must match LIO-SAM's search-every-iteration scheme (to well below the noise)
-    case = town(seed, noise=0.02, map_noise=0.0)
-    start = perturb_pose(case.truth, 0.3, 2.0, np.random.default_rng(300 + seed))
+def register_by_reuse(case, start, monkeypatch, reuses, **options) -> dict:
+    """reuse bound -> (result, number of surface KD-tree searches) of one registration each."""
     searches = {"n": 0}
     original = LocalMap.surface_knn
 
@@ -116,23 +111,51 @@ def test_reusing_correspondences_gives_the_same_pose_with_fewer_searches(seed, m
         return original(self, *args, **kwargs)
 
     monkeypatch.setattr(LocalMap, "surface_knn", counted)
-    results = {}
-    for reuse in (0.0, 0.02):
+    out = {}
+    for reuse in reuses:
         searches["n"] = 0
-        # tolerances so tight that it iterates on well past the few iterations that move the
-        # pose by centimetres: those later iterations are where reuse saves the searches
-        res = ScanToMapRegistration(reuse_correspondences_within=reuse, max_iterations=15,
-                                    convergence_rotation_deg=1e-9,
-                                    convergence_translation_m=1e-12).register(
+        res = ScanToMapRegistration(reuse_correspondences_within=reuse, **options).register(
             case.edges, case.surfaces, case.local_map, start)
         assert res.optimized, res.reason
-        results[reuse] = (res, searches["n"])
+        out[reuse] = (res, searches["n"])
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_reusing_correspondences_gives_the_same_pose_with_fewer_searches(seed, monkeypatch):
+    # Reused lines and planes are only valid while the scan points stay near where they were
+    # searched: with a 2 cm bound the neighbour sets a new search would find are the same, so
+    # the estimate must match LIO-SAM's search-every-iteration scheme (to well below the noise)
+    case = town(seed, noise=0.02, map_noise=0.0)
+    start = perturb_pose(case.truth, 0.3, 2.0, np.random.default_rng(300 + seed))
+    # tolerances so tight that it iterates on well past the few iterations that move the
+    # pose by centimetres: those later iterations are where reuse saves the searches
+    results = register_by_reuse(case, start, monkeypatch, (0.0, 0.02), max_iterations=15,
+                                convergence_rotation_deg=1e-9, convergence_translation_m=1e-12)
     (every, n_every), (reused, n_reused) = results[0.0], results[0.02]
     t_diff, r_diff = pose_error(reused.pose, every.pose)
     assert t_diff < 0.002 and r_diff < 0.01, (t_diff, r_diff)
     assert n_every >= 10 and n_reused <= 6, (n_reused, n_every)
     with pytest.raises(RegistrationError, match="reuse_correspondences_within"):
         ScanToMapRegistration(reuse_correspondences_within=-1.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_reuse_within_10_cm_is_as_accurate_as_searching_every_iteration(seed, monkeypatch):
+    """A 10 cm bound (of a far point's motion; README: 12-37 % cheaper cycles, not the default because
+    the estimate then depends more on the prediction): from a prediction 0.3 m / 2 deg off,
+    the searches are repeated until the scan is within 10 cm of where it was last searched, and
+    the lines and planes of that search hold the estimate as close to the truth as LIO-SAM's
+    search at every iteration (the accuracy bound of test_recovers_pose_with_scan_noise)."""
+    case = town(seed, noise=0.02, map_noise=0.0)
+    start = perturb_pose(case.truth, 0.3, 2.0, np.random.default_rng(400 + seed))
+    out = {reuse: (pose_error(res.pose, case.truth), n, res.iterations)
+           for reuse, (res, n) in register_by_reuse(case, start, monkeypatch, (0.0, 0.1)).items()}
+    (every_err, n_every, it_every), (reuse_err, n_reuse, it_reuse) = out[0.0], out[0.1]
+    assert every_err[0] < 0.02 and every_err[1] < 0.1, every_err
+    assert reuse_err[0] < 0.02 and reuse_err[1] < 0.1, (reuse_err, every_err)
+    # a 0.3 m start needs more than one search, and reuse does fewer than one per iteration
+    assert 1 < n_reuse < it_reuse and n_every == it_every, (n_reuse, it_reuse, n_every)
 
 
 def test_noisy_map_bias_stays_small():

@@ -212,6 +212,11 @@ def test_incremental_odometry_is_thinned_to_its_rate_and_the_fused_one_is_not():
         # 100 Hz from a 200 Hz IMU: every other sample, never closer than 10 ms
         assert np.diff(inc).min() >= 10_000_000 - 100_000
         assert abs(len(inc) - len(fused) / 2) <= 2
+        # the first odometry of each 10 ms bin of stamp time, a grid that does not depend on
+        # the sample the integration started at (what keeps the node graph and the offline
+        # pipeline on the same stamps)
+        bins = np.array(fused) // 10_000_000
+        assert inc.tolist() == [s for k, s in enumerate(fused) if k == 0 or bins[k] != bins[k - 1]]
     finally:
         h.close()
 
