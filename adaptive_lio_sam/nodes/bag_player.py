@@ -28,6 +28,7 @@ from typing import TextIO
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -252,7 +253,20 @@ class BagPlayer(Node):
                 self.error, self.exit_code = f"{type(err).__name__}: {err}", 1
         if self.error:
             self._progress.say(f"[{PROG}] error: {self.error}")
+        elif not self.interrupted:
+            self._wait_for_delivery()
         return self._finish()
+
+    def _wait_for_delivery(self, timeout_s: float = 5.0) -> None:
+        # the last messages (the IMU after the last scan) are lost if the process exits before
+        # the subscribers acknowledged them: seen as one IMU message fewer in a CI run
+        deadline = time.monotonic() + timeout_s
+        for pub in self._pubs.values():
+            left = max(0.0, deadline - time.monotonic())
+            try:
+                pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+            except Exception:   # rclpy shut down meanwhile (Ctrl-C): nothing left to wait for
+                return
 
     def _stopping(self) -> bool:
         if self._stop.is_set() or not self.context.ok():

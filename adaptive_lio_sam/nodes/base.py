@@ -4,6 +4,7 @@ bad configuration)."""
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import threading
 import time
@@ -181,11 +182,26 @@ def exit_process(code: int) -> NoReturn:
     os._exit(code)
 
 
+def _sigint_once_rclpy_owns_it(signum, frame) -> None:
+    # rclpy's handler shuts the context down (the spin loop ends, results are saved) and then
+    # calls this one; Python's default would raise KeyboardInterrupt wherever the main thread
+    # is, once in CI inside a Future.__del__ during teardown ("Exception ignored ... Traceback")
+    if not rclpy.ok():
+        return
+    raise KeyboardInterrupt
+
+
+def _hold_sigint_for_rclpy() -> None:
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _sigint_once_rclpy_owns_it)
+
+
 def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None,
              *, prog: str = "node", executor_factory: Callable[[], object] | None = None) -> int:
     """Create, spin and tear down one node. A node with an ``on_shutdown()`` method gets it
     called after spinning stops (Ctrl-C, SIGTERM, or rclpy shutdown), so that results are saved;
     returns the process exit code. ``executor_factory`` replaces the default executor."""
+    _hold_sigint_for_rclpy()
     rclpy.init(args=list(args) if args is not None else None)
     node = None
     code = 0

@@ -58,9 +58,12 @@ class FailureBounds:
       below 5 m divergence cannot be told from GPS noise.
     - More than ``max_imu_resets`` IMU-preintegration failure resets: a healthy run has none;
       one or two can follow a single bad scan match, more means the odometry keeps diverging.
-    - More than ``max_lost_fraction`` of the mapping cycles without a usable scan match (too
-      few features or correspondences, or degenerate): the map then follows the IMU alone for
-      long stretches. Also used for scans dropped by the pipeline.
+    - More than ``max_lost_fraction`` of the mapping cycles, and at least ``min_lost_cycles``,
+      without a usable scan match (too few features or correspondences): the map then follows
+      the IMU alone for long stretches. Degenerate cycles are not counted: as in
+      ``core.divergence`` they are weak geometry (a corridor, an open field), where the track
+      holds across the weak direction; and one failed match of a short run's three cycles is
+      no divergence. The fraction is also used for scans dropped by the pipeline.
     - No pose for more than ``max_pose_gap_s`` (between cycles or before the bag's end): the
       pipeline stopped producing poses. 10 s is five times the longest thesis interval (2 s).
     """
@@ -71,6 +74,7 @@ class FailureBounds:
     gps_path_fraction: float = 0.02
     max_imu_resets: int = 2
     max_lost_fraction: float = 0.2
+    min_lost_cycles: int = 3
     max_pose_gap_s: float = 10.0
 
     def ate_bound(self, path_m: float | None) -> float:
@@ -203,8 +207,7 @@ def lost_cycles(run: RunRecord) -> tuple[int, dict[str, int]]:
             counts[reg] += 1
             bad = True
         if c.get("degenerate"):
-            counts["degenerate"] += 1
-            bad = True
+            counts["degenerate"] += 1   # reported beside, not lost (see FailureBounds)
         lost += bad
     return lost, counts
 
@@ -289,7 +292,7 @@ def diagnose(run: RunRecord, bounds: FailureBounds | None = None, *,
                        f"(> {bounds.max_imu_resets})")
     n_cycles = len(run.cycles)
     lost, counts = lost_cycles(run)
-    if n_cycles and lost > bounds.max_lost_fraction * n_cycles:
+    if n_cycles and lost > bounds.max_lost_fraction * n_cycles and lost >= bounds.min_lost_cycles:
         detail = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in counts.items() if v)
         reasons.append(f"lost track: {lost} of {n_cycles} cycles ({100 * lost / n_cycles:.0f} %) "
                        f"without a usable scan match ({detail})")

@@ -139,12 +139,16 @@ class RunMonitor:
         return False
 
     def wait_until_drained(self, quiet_seconds: float, max_seconds: float,
-                           stop: Callable[[], bool] | None = None) -> None:
-        """Until no scan status came for ``quiet_seconds`` (the last scans are through), or
-        ``stop()`` is true (a node died)."""
-        deadline = time.monotonic() + max_seconds
+                           stop: Callable[[], bool] | None = None, at_least: float = 0.5) -> None:
+        """Until no scan status came for ``quiet_seconds`` (the last scans are through) and
+        ``at_least`` seconds have passed (the IMU published after the last scan is processed
+        too: its counts are in the summaries), or ``stop()`` is true (a node died)."""
+        start = time.monotonic()
+        deadline = start + max_seconds
         while time.monotonic() < deadline:
-            if time.monotonic() - self._last_status_wall > quiet_seconds or (stop and stop()):
+            now = time.monotonic()
+            if (now - self._last_status_wall > quiet_seconds and now - start >= at_least) or (
+                    stop and stop()):
                 return
             time.sleep(0.1)
 

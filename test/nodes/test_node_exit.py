@@ -44,19 +44,30 @@ _HANGING_NODE = textwrap.dedent("""
 """)
 
 
-def test_a_hanging_teardown_ends_after_the_save_with_the_exit_code(tmp_path) -> None:
-    script = tmp_path / "hanging_node.py"
-    script.write_text(_HANGING_NODE)
+def _start_node(tmp_path, source: str, *args: str):
+    """The node script's process and the path of its result file (``.ready`` beside it
+    once the node is up)."""
+    script = tmp_path / "node.py"
+    script.write_text(source)
     result = tmp_path / "result.txt"
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    proc = subprocess.Popen([sys.executable, str(script), str(result), "1.0"], env=env,
+    proc = subprocess.Popen([sys.executable, str(script), str(result), *args], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return proc, result
+
+
+def _wait_for(path, proc, what: str, limit_s: float = 30.0) -> None:
+    deadline = time.monotonic() + limit_s
+    while not path.exists():
+        assert proc.poll() is None, proc.communicate()[0]
+        assert time.monotonic() < deadline, what
+        time.sleep(0.02)
+
+
+def test_a_hanging_teardown_ends_after_the_save_with_the_exit_code(tmp_path) -> None:
+    proc, result = _start_node(tmp_path, _HANGING_NODE, "1.0")
     try:
-        deadline = time.monotonic() + 30
-        while not result.with_suffix(".ready").exists():
-            assert proc.poll() is None, proc.communicate()[0]
-            assert time.monotonic() < deadline, "the node did not come up"
-            time.sleep(0.05)
+        _wait_for(result.with_suffix(".ready"), proc, "the node did not come up")
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=20)
     finally:
@@ -65,3 +76,44 @@ def test_a_hanging_teardown_ends_after_the_save_with_the_exit_code(tmp_path) -> 
     assert result.read_text() == "saved"
     assert proc.returncode == 0, out
     assert "teardown did not finish" in out
+
+
+# a node whose save takes a second, to be interrupted again while it saves
+_SLOW_SAVER = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    from rclpy.node import Node
+    from adaptive_lio_sam.nodes import base
+
+    out = Path(sys.argv[1])
+
+    class SlowSaver(Node):
+        def __init__(self):
+            super().__init__("slow_saver")
+            out.with_suffix(".ready").write_text("ready")
+
+        def on_shutdown(self):
+            out.with_suffix(".saving").write_text("saving")
+            time.sleep(1.0)
+            out.write_text("saved")
+
+    base.exit_process(base.run_node(SlowSaver, ["slow_saver"], prog="slow_saver"))
+""")
+
+
+def test_a_second_sigint_while_saving_does_not_interrupt_the_save(tmp_path) -> None:
+    """Python's default SIGINT handler would raise KeyboardInterrupt inside on_shutdown (the
+    save lost, a traceback printed); the user's second Ctrl-C must not cost the results."""
+    proc, result = _start_node(tmp_path, _SLOW_SAVER)
+    try:
+        _wait_for(result.with_suffix(".ready"), proc, "the node did not come up")
+        proc.send_signal(signal.SIGINT)
+        _wait_for(result.with_suffix(".saving"), proc, "the first SIGINT did not start the save")
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert result.read_text() == "saved", out
+    assert proc.returncode == 0, out
+    assert "Traceback" not in out and "KeyboardInterrupt" not in out, out

@@ -169,6 +169,9 @@ def test_sigkill_of_map_optimization_is_noticed(bag, tmp_path):
     out = tmp_path / "killed"
     proc = _start(bag.path, out)
     mapped = _wait_for_mapping_poses(15, timeout=120.0)
+    # slam_run's own subscriber gets the same poses a moment later; a pose published just
+    # before the SIGKILL may never reach it (seen once: 14 poses kept against the probe's 15)
+    time.sleep(0.5)
     t_kill = time.monotonic()
     os.kill(_node_pid(proc, "map_optimization"), signal.SIGKILL)
     code, elapsed, text = _finish(proc, out, t_kill)

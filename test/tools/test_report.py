@@ -37,12 +37,14 @@ def fake_run(root: Path, label: str, *, policy: str = "static", interval: float 
              cpu_ms: float = 40.0, ate: float | None = 0.05, gps: float | None = 0.5,
              path_m: float = 100.0, rss_mb: float = 300.0, realtime: bool = False,
              cpu_max: float = 55.0, exit_codes: dict | None = None, resets: int = 0,
-             lost: int = 0, stop_after_s: float | None = None, write_metrics: bool = True,
+             lost: int = 0, degenerate: int = 0, stop_after_s: float | None = None,
+             write_metrics: bool = True,
              rpe: tuple[float, float] | None = None, wobble: float = 0.0) -> Path:
     """A run folder as slam_run writes it, with chosen numbers. Cycles run every ``interval``
     over ``bag_s`` (or only until ``stop_after_s``); the first ``lost`` cycles had too few
-    correspondences; the path is a circle of circumference ``path_m`` (its radius varying by
-    ``wobble`` m, 7 times per lap: an error against :func:`ground_truth_circle`)."""
+    correspondences, the first ``degenerate`` were degenerate; the path is a circle of
+    circumference ``path_m`` (its radius varying by ``wobble`` m, 7 times per lap: an error
+    against :func:`ground_truth_circle`)."""
     run = root / "runs" / label
     (run / "logs").mkdir(parents=True)
     flat = {"interval_policy.type": policy}
@@ -61,7 +63,7 @@ def fake_run(root: Path, label: str, *, policy: str = "static", interval: float 
         rows.append({"stamp": float(t), "wall_ms": cycle_ms, "cpu_ms": cpu_ms,
                      "interval": interval if policy == "static" else 0.1 + 1.9 * (i % 2),
                      "registration": "too_few_correspondences" if i < lost else "converged",
-                     "degenerate": 0, "keyframe": i // 5 if keyframe else -1,
+                     "degenerate": int(i < degenerate), "keyframe": i // 5 if keyframe else -1,
                      "x": float(p[0]), "y": float(p[1]), "z": 0.0,
                      "trPCov": 1.0 + 0.01 * i if keyframe else None,
                      "trOCov": 0.01 + 1e-4 * np.sin(i / 10) if keyframe else None})
@@ -220,6 +222,8 @@ def test_a_diverged_run_fails_with_its_reason(tmp_path: Path, kwargs: dict, reas
     dict(ate=0.9, path_m=10.0),   # under the 1 m floor although 9 % of a 10 m path
     dict(resets=2),           # one or two resets are tolerated
     dict(lost=100),           # 100 of 600 = 17 %
+    dict(cycles=3, bag_s=6.0, lost=1),   # 33 %, but one failed match of three is no divergence
+    dict(degenerate=400),     # weak geometry (a corridor): a warning, not a lost track
     dict(stop_after_s=55.0),  # the last 5 s without a pose: under 10 s
     dict(gps=12.0),           # GPS with multipath far off, but the ground truth says the track is good
     dict(exit_codes={"map_optimization": -2, "interval_policy": 130}),   # stopped by SIGINT
