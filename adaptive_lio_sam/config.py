@@ -209,8 +209,11 @@ class Params:
     gpsMaxTimeOffset: float = _p(0.5, "s, fix-to-keyframe stamp distance of the innovation gate")
     gpsDriftRate: float = _p(0.02, "odometry drift per metre since the last used fix, added to "
                              "the innovation covariance (1 sigma)")
-    gpsLostAfter: float = _p(15.0, "s of fixes refused in a row before the track, not GPS, is "
-                             "taken as wrong: the next fix re-anchors it")
+    gpsLostAfter: float = _p(15.0, "s of fixes refused in a row before the track, not GPS, may be "
+                             "taken as wrong (see gpsReanchorAgreement)")
+    gpsReanchorAgreement: float = _p(0.7, "share of the fixes refused in the last gpsLostAfter s "
+                                     "that must agree with their median offset (chi-square gate, "
+                                     "fix noise) to re-anchor; fewer: multipath, never re-anchored")
 
     # Export
     savePCD: bool = _p(True, "write maps and trajectories when the node shuts down")
@@ -369,6 +372,8 @@ def _validation_errors(p: Params) -> Iterable[str]:
     for name in ("gpsGateChi2", "gpsDriftRate"):
         if not (getattr(p, name) >= 0 and math.isfinite(getattr(p, name))):
             yield f"{name} = {getattr(p, name)!r}: must be a number >= 0"
+    if not 0.0 < p.gpsReanchorAgreement <= 1.0:
+        yield f"gpsReanchorAgreement = {p.gpsReanchorAgreement!r}: must be in (0, 1]"
     for name, n in (("extrinsicTrans", 3), ("extrinsicRot", 9), ("extrinsicRPY", 9)):
         value = getattr(p, name)
         if len(value) != n:

@@ -21,6 +21,8 @@
     useGpsElevation: false                 # GPS altitude is usually poor: keep false
     gpsCovThreshold: 2.0                   # m^2, fixes with a larger variance are ignored
     poseCovThreshold: 25.0                 # m^2, GPS factors only when the pose variance exceeds this
+    gpsReanchorAgreement: 0.7              # share of the fixes refused for gpsLostAfter that must agree
+                                           # on one offset to re-anchor (fewer: multipath, never)
 
     # Export (save_map service and shutdown)
     savePCD: true                          # write maps + trajectories when map_optimization stops

@@ -11,7 +11,10 @@ and why. Two kinds of evidence, each a rule over a short window:
   the GPS gate had to re-anchor the track. (With the metre bound alone a track 4-6 m off for
   13 s, every fix refused at chi2 10-22, went unreported: a stress-unit run at 1.76 m ATE.)
   The span keeps a multipath burst (a few seconds of fixes off by 10-20 m while the track is
-  fine) from reading as a lost track; a lost track keeps disagreeing.
+  fine) from reading as a lost track; a lost track keeps disagreeing. Fixes the gate refused as
+  ``multipath`` (the refused fixes are scattered: they do not agree on one offset from the track,
+  so GPS, not the track, is in doubt) keep a run going but never fire it: the track is lost on
+  the GPS evidence only once the disagreeing fixes agree with each other.
 
 The first rule that fires marks the track as lost at that stamp; every later firing is kept as
 an event too (a run can be lost, re-anchored by GPS, and lost again).
@@ -127,7 +130,7 @@ class DivergenceMonitor:
                               f"GPS disagreed for the gate's whole patience; re-anchored by "
                               f"{float(np.linalg.norm(innovation[:2])):.1f} m")
         norm = float(np.linalg.norm(np.asarray(innovation, dtype=float)[:2]))
-        if norm <= self.gps_bound and reason != "innovation":
+        if norm <= self.gps_bound and reason not in ("innovation", "multipath"):
             self._gps_run = 0
             self._gps_norms = []
             self._active.discard("gps")
@@ -137,7 +140,7 @@ class DivergenceMonitor:
         self._gps_run += 1
         self._gps_norms.append(norm)
         span = stamp - self._gps_since
-        if self._gps_run < self.gps_count or span < self.gps_span_s:
+        if self._gps_run < self.gps_count or span < self.gps_span_s or reason == "multipath":
             return None
         return self._fire(stamp, "gps", f"{self._gps_run} GPS fixes in a row over {span:.1f} s "
                           f"disagree with the track by {min(self._gps_norms):.1f}-"

@@ -24,9 +24,17 @@ chi-square test
 where ``P_kf`` is the pose marginal's position block (world frame), ``d`` the distance travelled
 since the last accepted fix (the odometry drifts more than its covariance says: ``drift_rate``
 per metre), so that multipath jumps are refused and good fixes are used however small the
-marginal. Fixes that keep disagreeing for ``lost_after`` seconds are no longer outliers: the
-track is lost, the next one is accepted to re-anchor it, and the disagreement is kept as
-divergence evidence (``decisions``).
+marginal. Fixes that keep disagreeing for ``lost_after`` seconds may mean that the track, not
+GPS, is wrong, but only if they agree with each other: a drifted or jumped track leaves every fix
+off by the same offset, multipath leaves them scattered (a reflection per burst, in any
+direction). So the residuals ``r`` of the fixes refused in the last ``lost_after`` seconds are
+compared with their median, each in its own noise (``R_fix``, floored at 1 m^2): a fix agrees
+when ``(r - median)^T R^-1 (r - median) <= chi2_gate``. When at least ``reanchor_agreement`` of
+them (and at least 3) agree, the refusals are a consistent offset: once they have lasted
+``lost_after`` s, a fix that agrees re-anchors the track, placed at the track plus the median of
+the agreeing residuals (not at that one fix). Otherwise they are scattered: refused with reason
+``multipath``, never re-anchored, and not evidence of a lost track (``core.divergence``). Every
+decision is kept as divergence evidence (``decisions``).
 """
 from __future__ import annotations
 
@@ -53,6 +61,7 @@ class GpsMeasurement:
 MAP_YAW_SIGMA = 0.1
 CHI2_99_2DOF = 9.21
 CHI2_99_3DOF = 11.34
+MIN_CONSENSUS_FIXES = 3  # refused fixes needed before they can be called consistent or scattered
 
 
 @dataclass
@@ -64,7 +73,9 @@ class GpsDecision:
     innovation: np.ndarray  # (3,) m, fix minus predicted position (z 0 without elevation)
     chi2: float
     accepted: bool
-    reason: str            # accepted | reanchor | innovation | fix_variance | spacing | datum
+    # accepted | reanchor | innovation (refused; the refusals agree with each other, or are too few
+    # to tell) | multipath (refused; the refusals are scattered) | fix_variance | spacing | datum
+    reason: str
 
 
 class GpsFactorSource:
@@ -72,7 +83,8 @@ class GpsFactorSource:
                  use_elevation: bool, min_travel: float = 5.0, min_spacing: float = 5.0,
                  max_time_offset: float = 0.2, max_queue: int = 1000, gate: str = "lio_sam",
                  chi2_gate: float | None = None, drift_rate: float = 0.02,
-                 velocity_sigma: float = 0.3, lost_after: float = 15.0) -> None:
+                 velocity_sigma: float = 0.3, lost_after: float = 15.0,
+                 reanchor_agreement: float = 0.7) -> None:
         if gate not in ("lio_sam", "innovation"):
             raise ValueError(f"gps gate {gate!r}: use 'lio_sam' or 'innovation'")
         self.gps_cov_threshold = gps_cov_threshold
@@ -87,6 +99,9 @@ class GpsFactorSource:
         self.drift_rate = drift_rate
         self.velocity_sigma = velocity_sigma
         self.lost_after = lost_after
+        self.reanchor_agreement = reanchor_agreement
+        # (t, residual, noise variances) of the fixes refused in the last lost_after seconds
+        self._refused: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
         self._queue: deque[GpsMeasurement] = deque(maxlen=max_queue)
         self._last_used: np.ndarray | None = None
         self._travel_since_used = 0.0
@@ -268,23 +283,52 @@ class GpsFactorSource:
         if chi2 > self.chi2_gate:
             if self._rejecting_since is None:
                 self._rejecting_since = m.t
-            if m.t - self._rejecting_since < self.lost_after:
+            self._refused.append((m.t, r.copy(), var[:dims].copy()))
+            while self._refused[0][0] < m.t - self.lost_after:
+                self._refused.popleft()
+            consensus = self._consensus()
+            patient = m.t - self._rejecting_since < self.lost_after
+            if patient or consensus is None or not consensus[1]:
                 self.n_rejected += 1
-                decide(False, "innovation")
+                decide(False, "innovation" if consensus is not None or len(self._refused)
+                       < MIN_CONSENSUS_FIXES else "multipath")
                 return None
-            reason = "reanchor"  # disagreeing for lost_after seconds: the track is what is wrong
+            # disagreeing for lost_after seconds by one offset: the track is what is wrong
+            reason = "reanchor"
+            pos[:dims] = position[:dims] + consensus[0]
             self.n_reanchored += 1
         if reason == "accepted" and self._last_used is not None \
                 and np.linalg.norm(pos[:2] - self._last_used[:2]) < self.min_spacing:
-            self._rejecting_since = None
+            self._end_refusals()
             decide(False, "spacing")
             return None
-        self._rejecting_since = None
+        self._end_refusals()
         self._last_used = pos
         self._travel_since_used = 0.0
         self.n_used += 1
         decide(True, reason)
         return GpsMeasurement(t=m.t, enu=pos, variances=np.maximum(var, 1.0))  # LIO-SAM's floor
+
+    def _end_refusals(self) -> None:
+        self._rejecting_since = None
+        self._refused.clear()
+
+    def _consensus(self) -> tuple[np.ndarray, bool] | None:
+        """Do the fixes refused in the last ``lost_after`` s agree on one offset from the track?
+
+        None while they are scattered (fewer than ``reanchor_agreement`` of them, or fewer than
+        ``MIN_CONSENSUS_FIXES``, within the chi-square gate of their median residual, each in its
+        own noise); else the median residual of those that agree and whether the newest fix is
+        one of them."""
+        if len(self._refused) < MIN_CONSENSUS_FIXES:
+            return None
+        residuals = np.array([f[1] for f in self._refused])
+        noise = np.array([f[2] for f in self._refused])
+        median = np.median(residuals, axis=0)
+        agree = np.sum((residuals - median) ** 2 / noise, axis=1) <= self.chi2_gate
+        if agree.sum() < max(MIN_CONSENSUS_FIXES, self.reanchor_agreement * len(agree)):
+            return None
+        return np.median(residuals[agree], axis=0), bool(agree[-1])
 
     def stats(self) -> dict:
         """Counters for the run summary."""
@@ -292,7 +336,7 @@ class GpsFactorSource:
         for d in self.decisions:
             reasons[d.reason] = reasons.get(d.reason, 0) + 1
         return {"gate": self.gate, "received": self.n_received, "no_fix": self.n_no_fix,
-                "used": self.n_used, "rejected_innovation": self.n_rejected,
+                "used": self.n_used, "rejected_innovation": self.n_rejected,  # incl. multipath
                 "reanchored": self.n_reanchored, "decisions": reasons}
 
 
@@ -303,4 +347,5 @@ def gps_source_from_params(params) -> GpsFactorSource:
                            use_elevation=params.useGpsElevation, gate=params.gpsGate,
                            max_time_offset=params.gpsMaxTimeOffset if innovation else 0.2,
                            chi2_gate=params.gpsGateChi2 if params.gpsGateChi2 > 0 else None,
-                           drift_rate=params.gpsDriftRate, lost_after=params.gpsLostAfter)
+                           drift_rate=params.gpsDriftRate, lost_after=params.gpsLostAfter,
+                           reanchor_agreement=params.gpsReanchorAgreement)

@@ -107,3 +107,24 @@ def test_fixes_the_innovation_gate_keeps_refusing_mark_the_track_lost_below_the_
     assert len(fired) == 1 and fired[0].rule == "gps" and fired[0].stamp == pytest.approx(32.0)
     assert "refused by the innovation gate" in fired[0].evidence and "5.6-5.6 m" in fired[0].evidence
     assert lost.lost and lost.lost_at == pytest.approx(32.0)
+
+
+def test_scattered_refusals_are_no_lost_track_until_the_refused_fixes_agree():
+    """The GPS gate labels refusals ``multipath`` while the refused fixes scatter (no common
+    offset): 20 s of them raise nothing; once they agree (``innovation``) the run that was
+    going fires at once, its span counted from the first refusal."""
+    mon = DivergenceMonitor()          # 3 fixes over at least 10 s
+    rng = np.random.default_rng(1)
+    for t in range(10, 30):
+        jump = rng.uniform(8.0, 17.0) * np.array([np.cos(t), np.sin(t), 0.0])
+        assert mon.add_gps(float(t), jump, "multipath") is None
+    assert not mon.lost
+    ev = mon.add_gps(30.0, np.array([0.0, -12.0, 0.0]), "innovation")
+    assert ev is not None and ev.rule == "gps" and mon.lost_at == 30.0
+    assert "21 GPS fixes in a row over 20.0 s" in ev.evidence
+    # an accepted fix ends the run; multipath alone again raises nothing
+    mon2 = DivergenceMonitor()
+    mon2.add_gps(40.0, np.array([0.5, 0.2, 0.0]), "accepted")
+    assert all(mon2.add_gps(float(t), np.array([15.0, 0.0, 0.0]), "multipath") is None
+               for t in range(41, 60))
+    assert not mon2.lost

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from adaptive_lio_sam.config import Params
+from adaptive_lio_sam.core.divergence import DivergenceMonitor
 from adaptive_lio_sam.core.geodesy import LocalENU
 from adaptive_lio_sam.core.gps import GpsFactorSource, gps_source_from_params
 from adaptive_lio_sam.core.sensors import GpsFix
@@ -203,3 +204,99 @@ def test_a_datum_taken_after_the_track_moved_does_not_refuse_the_first_fixes():
             used.append(m)
     assert used and used[0].t == pytest.approx(21.0)
     assert not any(d.reason == "innovation" for d in src.decisions)
+
+
+# ---------------------------------------------------------------- re-anchoring: drift or multipath
+
+def _bursts(rng: np.random.Generator, t0: float, t1: float) -> dict[float, np.ndarray]:
+    """Multipath from t0 to t1 with no clean fix between: bursts of 1-4 fixes at 1 Hz, each burst
+    one jump of 8-17 m in a random direction (a reflection the receiver tracks for a while)."""
+    jumps, t = {}, t0
+    while t < t1:
+        norm, heading = rng.uniform(8.0, 17.0), rng.uniform(0.0, 2 * np.pi)
+        jump = norm * np.array([np.cos(heading), np.sin(heading)])
+        for _ in range(int(rng.integers(1, 5))):
+            jumps[t] = jump
+            t += 1.0
+    return jumps
+
+
+def _run(src: GpsFactorSource, *, track_error, fix_error, duration=60.0, seed=0):
+    """1 Hz fixes (noise 0.5 m per axis, datum at t = 0) of a sensor driving east at 1.6 m/s, a
+    keyframe at each fix, its position off by ``track_error(t)`` (east, north); the fixes off by
+    ``fix_error(t)`` on top of their noise. The gate's decisions go to a DivergenceMonitor (its
+    defaults: 3 fixes over 10 s). Returns {stamp: (measurement, true position)}, the monitor."""
+    rng = np.random.default_rng(seed)
+    mon = DivergenceMonitor()
+    src.add_fix(_fix(0.0, 0.0))
+    used = {}
+    kw = dict(first_keyframe_position=np.zeros(3), pose_position_variances=np.array([0.01, 0.01]),
+              position_covariance=np.eye(3) * 0.01, velocity=np.array([SPEED, 0.0, 0.0]))
+    for t in np.arange(1.0, duration):
+        truth = np.array([SPEED * t, 0.0])
+        e, n = truth + np.asarray(fix_error(t), dtype=float) + rng.normal(0.0, 0.5, 2)
+        src.add_fix(_fix(t, e, n))
+        track = truth + np.asarray(track_error(t), dtype=float)
+        n_decisions = len(src.decisions)
+        m = src.factor_for(t, current_position=np.array([track[0], track[1], 0.0]), **kw)
+        for d in src.decisions[n_decisions:]:
+            mon.add_gps(t, d.innovation, d.reason)
+        if m is not None:
+            used[t] = (m, truth)
+    return used, mon
+
+
+def test_a_drifted_track_is_reanchored_on_the_offset_the_refused_fixes_agree_on():
+    """The odometry jumps 12 m (north-west) at 20 s and stays there: every fix is refused, by
+    the same offset; after lost_after (15 s) the track is re-anchored onto that offset."""
+    src = _source("innovation")
+    offset = 12.0 * np.array([-np.cos(0.5), np.sin(0.5)])       # the track's error
+    used, mon = _run(src, track_error=lambda t: offset if t >= 20.0 else np.zeros(2),
+                     fix_error=lambda t: np.zeros(2))
+    reanchors = [d for d in src.decisions if d.reason == "reanchor"]
+    assert reanchors and reanchors[0].t == pytest.approx(35.0)
+    assert all(d.reason == "innovation" for d in src.decisions if 20.0 <= d.t < 35.0)
+    m, truth = used[35.0]
+    assert np.linalg.norm(m.enu[:2] - truth) < 1.0      # where the sensor is, not where the track is
+    # the robust estimate: the median offset of the 15 refused fixes, within their noise / sqrt(15)
+    assert np.linalg.norm(m.enu[:2] - truth) < 0.4
+    assert mon.lost and mon.events[0].rule == "gps" and mon.lost_at == pytest.approx(30.0)
+
+
+def test_multipath_around_a_right_track_is_refused_and_never_reanchors():
+    """40 s of fixes jumping 8-17 m in random directions (no clean fix between) while the
+    odometry is right: refused, never re-anchored, and the track is not declared lost."""
+    src = _source("innovation")
+    jumps = _bursts(np.random.default_rng(3), 15.0, 60.0)
+    used, mon = _run(src, track_error=lambda t: np.zeros(2),
+                     fix_error=lambda t: jumps.get(t, np.zeros(2)))
+    assert src.n_reanchored == 0
+    assert not any(t in jumps for t in used)             # no jump became a factor
+    judged = [d for d in src.decisions if d.t in jumps]
+    assert len(judged) == 45 and all(not d.accepted for d in judged)
+    assert sum(d.reason == "multipath" for d in judged) >= 30
+    assert not mon.lost, mon.events
+
+
+def test_multipath_then_a_genuine_drift_reanchors_to_the_drift():
+    """Multipath bursts from 10 to 40 s (the track right), then the odometry off by 12 m (south)
+    from 40 s with clean fixes: no re-anchor on the multipath, one on the drift's offset."""
+    src = _source("innovation")
+    jumps = _bursts(np.random.default_rng(5), 10.0, 40.0)
+    offset = np.array([0.0, -12.0])
+    used, mon = _run(src, track_error=lambda t: offset if t >= 40.0 else np.zeros(2),
+                     fix_error=lambda t: jumps.get(t, np.zeros(2)), duration=70.0)
+    reanchors = [d for d in src.decisions if d.reason == "reanchor"]
+    assert reanchors and all(d.t >= 40.0 for d in reanchors)
+    # the refusals since 10 s are scattered until 70 % of the last 15 s agree on the drift
+    assert reanchors[0].t <= 40.0 + 15.0
+    m, truth = used[reanchors[0].t]
+    assert np.linalg.norm(m.enu[:2] - truth) < 1.0
+    assert not any(t in jumps for t in used)
+    assert mon.lost and mon.lost_at >= 40.0
+
+
+def test_reanchor_agreement_is_a_validated_parameter():
+    assert gps_source_from_params(Params(gpsReanchorAgreement=0.9)).reanchor_agreement == 0.9
+    assert "gpsReanchorAgreement" in str(_errors(Params(gpsReanchorAgreement=0.0)))
+    assert "gpsReanchorAgreement" in str(_errors(Params(gpsReanchorAgreement=1.5)))
