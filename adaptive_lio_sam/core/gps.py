@@ -228,8 +228,12 @@ class GpsFactorSource:
         known is that the map starts at the datum fix (the first valid one, taken at the first
         keyframe) with that fix's error, and that the map's yaw against ENU is uncertain by
         the first pose's prior (0.1 rad): so the datum fix's variance plus that yaw times the
-        distance from the datum. A datum taken after the track moved (GPS came up late) says
-        nothing of the sort: then the marginal decides, as before."""
+        distance from the datum. The same holds for the second fix: one GPS factor fixes a
+        point of the map but not its yaw (the prior's yaw variance is pi^2), so the marginal
+        then let a multipath fix 18 m across the track pass (chi2 4.6 on a vehicle-urban bag
+        at 0.1 s; it turned the map: ATE 6.6 cm); whichever of the two is tighter is used.
+        A datum taken after the track moved (GPS came up late) says nothing of the sort: then
+        the marginal decides, as before."""
         datum = np.maximum(self.history[0].variances, 1.0) if self.history else np.ones(3)
         lateral = (MAP_YAW_SIGMA * float(np.linalg.norm(np.asarray(position)[:2]))) ** 2
         return np.diag(datum) + np.diag([lateral, lateral, 0.0])
@@ -251,8 +255,12 @@ class GpsFactorSource:
         if position_covariance is None:
             pv = np.asarray(pose_variances, dtype=float)
             position_covariance = np.diag([pv[0], pv[1], pv[0]])
-        if self.n_used == 0 and self._datum_at_start:
-            position_covariance = self._datum_covariance(position)
+        if self._datum_at_start and self.n_used < 2:
+            datum = self._datum_covariance(position)
+            # one factor fixes a point of the map, not its yaw: the marginal then still has the
+            # gauge's free yaw (111 m^2 across the track 5 m on), and the datum bound is tighter
+            if self.n_used == 0 or np.trace(datum[:2, :2]) < np.trace(position_covariance[:2, :2]):
+                position_covariance = datum
         var = np.maximum(m.variances, 1.0)  # LIO-SAM's floor
         dims = 3 if self.use_elevation else 2
         r = (m.enu - predicted)[:dims]

@@ -300,3 +300,31 @@ def test_reanchor_agreement_is_a_validated_parameter():
     assert gps_source_from_params(Params(gpsReanchorAgreement=0.9)).reanchor_agreement == 0.9
     assert "gpsReanchorAgreement" in str(_errors(Params(gpsReanchorAgreement=0.0)))
     assert "gpsReanchorAgreement" in str(_errors(Params(gpsReanchorAgreement=1.5)))
+
+
+def test_the_second_fix_is_judged_against_the_datum_while_the_map_yaw_is_free():
+    """One GPS factor fixes a point of the map, not its yaw: the marginal of the next keyframe
+    is then wide across the track (111 m^2 north, 5 m on, in a vehicle-urban run), and a
+    multipath fix 18 m north passed it (chi2 4.6). Judged against the datum and the heading's
+    0.1 rad it is refused; a good fix still passes, and an anchored marginal still decides."""
+    def second(north_error: float, marginal: np.ndarray):
+        src = _source("innovation", min_spacing=0.0)
+        src.add_fix(_fix(0.0, 0.0))
+        kw = dict(first_keyframe_position=np.zeros(3), velocity=np.zeros(3))
+        src.add_fix(_fix(6.0, 9.6))
+        assert src.factor_for(6.0, current_position=np.array([9.6, 0, 0]),
+                              pose_position_variances=np.array([1e8, 1e8]),
+                              position_covariance=np.eye(3) * 1e8, **kw) is not None
+        src.add_fix(_fix(9.0, 14.4, north_error))
+        m = src.factor_for(9.0, current_position=np.array([14.4, 0, 0]),
+                           pose_position_variances=np.diag(marginal)[:2],
+                           position_covariance=marginal, **kw)
+        return m, src.decisions[-1]
+
+    free_yaw = np.diag([1.3, 111.0, 1.1])
+    m, d = second(18.0, free_yaw)
+    assert m is None and d.reason == "innovation" and d.chi2 > 50
+    m, d = second(1.0, free_yaw)
+    assert m is not None and d.reason == "accepted"
+    m, d = second(3.5, np.eye(3) * 1e-4)       # anchored: the marginal (tighter) decides
+    assert m is None and d.reason == "innovation"
