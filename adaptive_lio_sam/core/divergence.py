@@ -19,6 +19,10 @@ and why. Two kinds of evidence, each a rule over a short window:
 The first rule that fires marks the track as lost at that stamp; every later firing is kept as
 an event too (a run can be lost, re-anchored by GPS, and lost again).
 
+The GPS gate moving its datum (``datum_shift``: before any GPS factor the first fixes agreed on
+one offset from the track, so the datum fix was off) ends a run of disagreeing fixes and is a
+warning (``gps_datum``), not a loss.
+
 A window where at least ``bad_share`` of the cycles were degenerate is a warning
 (``weak_geometry``), not a loss: in a hedge corridor or an open field most cycles are degenerate
 while the track holds to centimetres across the weak direction (and may drift along it), so it
@@ -34,13 +38,13 @@ import numpy as np
 __all__ = ["DivergenceMonitor", "DivergenceEvent", "BAD_REGISTRATION", "WARNING_RULES"]
 
 BAD_REGISTRATION = ("too_few_features", "too_few_correspondences")
-WARNING_RULES = ("weak_geometry",)
+WARNING_RULES = ("weak_geometry", "gps_datum")
 
 
 @dataclass
 class DivergenceEvent:
     stamp: float
-    rule: str         # registration | gps | gps_reanchor (losses) | weak_geometry (a warning)
+    rule: str         # registration | gps | gps_reanchor (losses) | weak_geometry | gps_datum (warnings)
     evidence: str     # one sentence with the numbers
 
 
@@ -130,6 +134,12 @@ class DivergenceMonitor:
                               f"GPS disagreed for the gate's whole patience; re-anchored by "
                               f"{float(np.linalg.norm(innovation[:2])):.1f} m")
         norm = float(np.linalg.norm(np.asarray(innovation, dtype=float)[:2]))
+        if reason == "datum_shift":  # the refusals were the datum's error, not the track's
+            self._gps_run = 0
+            self._gps_norms = []
+            self._active.discard("gps_datum")
+            return self._fire(stamp, "gps_datum", f"the first GPS fixes agree on one offset from "
+                              f"the track ({norm:.1f} m): the datum fix was off, moved by it")
         if norm <= self.gps_bound and reason not in ("innovation", "multipath"):
             self._gps_run = 0
             self._gps_norms = []

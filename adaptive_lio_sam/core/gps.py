@@ -33,8 +33,11 @@ when ``(r - median)^T R^-1 (r - median) <= chi2_gate``. When at least ``reanchor
 them (and at least 3) agree, the refusals are a consistent offset: once they have lasted
 ``lost_after`` s, a fix that agrees re-anchors the track, placed at the track plus the median of
 the agreeing residuals (not at that one fix). Otherwise they are scattered: refused with reason
-``multipath``, never re-anchored, and not evidence of a lost track (``core.divergence``). Every
-decision is kept as divergence evidence (``decisions``).
+``multipath``, never re-anchored, and not evidence of a lost track (``core.divergence``). Before
+any factor (datum at the map start) the only reference is the datum fix itself, a single fix
+never judged: when the first ``DATUM_SHIFT_FIXES`` refused fixes agree on one offset, that fix was
+multipath, and the datum is moved by the offset (``datum_shift``) instead of re-anchoring the
+track. Every decision is kept as divergence evidence (``decisions``).
 """
 from __future__ import annotations
 
@@ -62,6 +65,7 @@ MAP_YAW_SIGMA = 0.1
 CHI2_99_2DOF = 9.21
 CHI2_99_3DOF = 11.34
 MIN_CONSENSUS_FIXES = 3  # refused fixes needed before they can be called consistent or scattered
+DATUM_SHIFT_FIXES = 5    # refused fixes agreeing on one offset before any factor: the datum is off
 
 
 @dataclass
@@ -74,7 +78,8 @@ class GpsDecision:
     chi2: float
     accepted: bool
     # accepted | reanchor | innovation (refused; the refusals agree with each other, or are too few
-    # to tell) | multipath (refused; the refusals are scattered) | fix_variance | spacing | datum
+    # to tell) | multipath (refused; the refusals are scattered) | datum_shift (refused; the datum
+    # was moved by the offset the refusals agree on) | fix_variance | spacing | datum
     reason: str
 
 
@@ -102,6 +107,7 @@ class GpsFactorSource:
         self.reanchor_agreement = reanchor_agreement
         # (t, residual, noise variances) of the fixes refused in the last lost_after seconds
         self._refused: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+        self.datum_shift = np.zeros(3)  # m, ENU: subtracted from every fix (innovation gate)
         self._queue: deque[GpsMeasurement] = deque(maxlen=max_queue)
         self._last_used: np.ndarray | None = None
         self._travel_since_used = 0.0
@@ -263,7 +269,8 @@ class GpsFactorSource:
                 position_covariance = datum
         var = np.maximum(m.variances, 1.0)  # LIO-SAM's floor
         dims = 3 if self.use_elevation else 2
-        r = (m.enu - predicted)[:dims]
+        enu = m.enu - self.datum_shift
+        r = (enu - predicted)[:dims]
         inflation = (self.drift_rate * self._travel_since_used) ** 2 + (self.velocity_sigma * dt) ** 2
         cov = np.asarray(position_covariance, dtype=float)[:dims, :dims] + np.diag(var[:dims]) \
             + np.eye(dims) * inflation
@@ -281,7 +288,7 @@ class GpsFactorSource:
         if abs(m.enu[0]) < 1e-6 and abs(m.enu[1]) < 1e-6:
             decide(False, "datum")
             return None
-        pos = m.enu - v * dt  # the fix moved to the keyframe stamp
+        pos = enu - v * dt  # the fix moved to the keyframe stamp
         if not self.use_elevation:
             pos[2] = position[2]
             var = var.copy()
@@ -295,6 +302,14 @@ class GpsFactorSource:
             while self._refused[0][0] < m.t - self.lost_after:
                 self._refused.popleft()
             consensus = self._consensus()
+            if (self.n_used == 0 and self._datum_at_start and consensus is not None and consensus[1]
+                    and len(self._refused) >= DATUM_SHIFT_FIXES):
+                # no factor yet, and the first fixes agree on one offset from the track: it is
+                # the datum fix (a single fix, never judged) that is off, not the track
+                self.datum_shift[:dims] += consensus[0]
+                self._end_refusals()
+                decide(False, "datum_shift")
+                return None
             patient = m.t - self._rejecting_since < self.lost_after
             if patient or consensus is None or not consensus[1]:
                 self.n_rejected += 1
@@ -344,6 +359,7 @@ class GpsFactorSource:
         for d in self.decisions:
             reasons[d.reason] = reasons.get(d.reason, 0) + 1
         return {"gate": self.gate, "received": self.n_received, "no_fix": self.n_no_fix,
+                "datum_shift_m": [round(float(x), 3) for x in self.datum_shift],
                 "used": self.n_used, "rejected_innovation": self.n_rejected,  # incl. multipath
                 "reanchored": self.n_reanchored, "decisions": reasons}
 

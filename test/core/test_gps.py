@@ -221,14 +221,16 @@ def _bursts(rng: np.random.Generator, t0: float, t1: float) -> dict[float, np.nd
     return jumps
 
 
-def _run(src: GpsFactorSource, *, track_error, fix_error, duration=60.0, seed=0):
+def _run(src: GpsFactorSource, *, track_error, fix_error, duration=60.0, seed=0,
+         datum_error=(0.0, 0.0)):
     """1 Hz fixes (noise 0.5 m per axis, datum at t = 0) of a sensor driving east at 1.6 m/s, a
     keyframe at each fix, its position off by ``track_error(t)`` (east, north); the fixes off by
-    ``fix_error(t)`` on top of their noise. The gate's decisions go to a DivergenceMonitor (its
-    defaults: 3 fixes over 10 s). Returns {stamp: (measurement, true position)}, the monitor."""
+    ``fix_error(t)`` on top of their noise, the datum fix by ``datum_error``. The gate's decisions
+    go to a DivergenceMonitor (its defaults: 3 fixes over 10 s). Returns {stamp: (measurement,
+    true position)}, the monitor."""
     rng = np.random.default_rng(seed)
     mon = DivergenceMonitor()
-    src.add_fix(_fix(0.0, 0.0))
+    src.add_fix(_fix(0.0, *datum_error))
     used = {}
     kw = dict(first_keyframe_position=np.zeros(3), pose_position_variances=np.array([0.01, 0.01]),
               position_covariance=np.eye(3) * 0.01, velocity=np.array([SPEED, 0.0, 0.0]))
@@ -328,3 +330,25 @@ def test_the_second_fix_is_judged_against_the_datum_while_the_map_yaw_is_free():
     assert m is not None and d.reason == "accepted"
     m, d = second(3.5, np.eye(3) * 1e-4)       # anchored: the marginal (tighter) decides
     assert m is None and d.reason == "innovation"
+
+
+def test_a_multipath_datum_is_moved_by_the_offset_the_first_fixes_agree_on():
+    """The datum (the first fix, never judged) is a reflection 19 m north; the track is right
+    and every later fix is good, but all of them sit 19 m south of the datum's frame, and some
+    are multipath too. No factor is in yet, so it is the datum that is off: after 5 fixes that
+    agree it is moved by their offset, the good fixes are used from then on, no re-anchor, and
+    the run is not lost (a gps_datum warning)."""
+    src = _source("innovation")
+    datum_error = np.array([0.0, 19.0])
+    jumps = {9.0: np.array([3.0, -20.0]), 20.0: np.array([-13.0, 0.0]),
+             23.0: np.array([10.0, -13.0]), 24.0: np.array([10.0, -13.0])}
+    used, mon = _run(src, track_error=lambda t: np.zeros(2), datum_error=datum_error,
+                     fix_error=lambda t: jumps.get(t, np.zeros(2)))
+    shifts = [d for d in src.decisions if d.reason == "datum_shift"]
+    assert len(shifts) == 1 and shifts[0].t < 15.0
+    assert np.linalg.norm(src.datum_shift[:2] + datum_error) < 1.0
+    assert src.n_reanchored == 0 and not any(t in jumps for t in used)
+    # the factors are where the sensor is in the map (which starts at the true start)
+    assert len(used) >= 5 and all(np.linalg.norm(m.enu[:2] - truth) < 2.0
+                                  for m, truth in used.values())
+    assert not mon.lost and [e.rule for e in mon.events] == ["gps_datum"]
