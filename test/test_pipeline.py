@@ -159,8 +159,11 @@ def test_run_folder_has_everything_a_user_keeps(runs):
 def test_deskew_improves_accuracy(tiny_bag, runs, tmp_path):
     code, metrics, log = slam_run(tiny_bag.path, tmp_path / "nodeskew", "--lossless",
                                   "-p", "mappingProcessInterval:=0.1",
-                                  "-p", "image_projection.deskew:=false")
+                                  "-p", "image_projection.deskew:=false",
+                                  "-p", "odomTopic:=odometry/imu")   # the default, a topic name
     assert code == 0, log
+    # the overrides are slam_run's own options: rcl must not read them as remap rules
+    assert "deprecated" not in log and "remap rule" not in log, log[-2000:]
     with_deskew = runs["static_0.1"][1]["ate_rmse_m"]
     without = metrics["summary"]["ate_rmse_m"]
     # the bag turns at 60 deg/s: points move up to 0.2 m within a sweep without deskew

@@ -43,8 +43,9 @@ class RunMonitor:
         self.missing_endpoints: list[str] = []
         self._context = rclpy.Context()
         # slam_run handles Ctrl-C / SIGTERM itself (stop the nodes, keep their results): rclpy's
-        # handlers would only shut this context down, silently
-        rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
+        # handlers would only shut this context down, silently. No args: rcl would read
+        # slam_run's own command line, and take `-p NAME:=VALUE` for deprecated remap rules
+        rclpy.init(args=[], context=self._context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("slam_monitor", context=self._context)
         qos = QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(DiagnosticArray, SCAN_STATUS, self._on_status, QOS_SCAN_STATUS)
