@@ -165,6 +165,15 @@ class ImuPreintegrationParams:
     correction_translation_sigma: float = _p(
         0.1, "m, sigma of a lidar-odometry correction's position (LIO-SAM's correctionNoise); "
         "smaller trusts the lidar over the IMU's integration between mapping cycles")
+    adapt_noise: bool = _p(
+        True, "estimate a factor on imuAccNoise / imuGyrNoise / imuAccBiasN / imuGyrBiasN online "
+        "(covariance matching of the corrections' innovations; inflate only; false: the "
+        "configured noises, as LIO-SAM)")
+    adapt_noise_window: int = _p(50, "corrections in the window of adapt_noise's innovations")
+    adapt_noise_max_factor: float = _p(
+        100.0, "cap of adapt_noise's factor on the IMU noise variances (100 = 10x the sigmas)")
+    adapt_noise_gain: float = _p(
+        0.1, "fraction of the way (in log) adapt_noise's factor moves to its target per correction")
 
 
 @dataclass
@@ -406,6 +415,14 @@ def _validation_errors(p: Params) -> Iterable[str]:
         v = getattr(p.imu_preintegration, name)
         if not (v > 0 and math.isfinite(v)):
             yield f"imu_preintegration.{name} = {v}: must be > 0"
+    ip = p.imu_preintegration
+    if ip.adapt_noise_window < 2:
+        yield f"imu_preintegration.adapt_noise_window = {ip.adapt_noise_window}: must be >= 2 corrections"
+    if not (ip.adapt_noise_max_factor >= 1 and math.isfinite(ip.adapt_noise_max_factor)):
+        yield (f"imu_preintegration.adapt_noise_max_factor = {ip.adapt_noise_max_factor}: must be "
+               ">= 1 (a cap on the variance factor; the configured noises are its floor)")
+    if not (0 < ip.adapt_noise_gain <= 1):
+        yield f"imu_preintegration.adapt_noise_gain = {ip.adapt_noise_gain}: must be in (0, 1]"
     if not (p.scan_to_map.reuse_correspondences_within >= 0):
         yield (f"scan_to_map.reuse_correspondences_within = "
                f"{p.scan_to_map.reuse_correspondences_within}: must be >= 0 m")

@@ -117,6 +117,13 @@
       # intervals lose on the stress unit")
       correction_rotation_sigma: 0.05      # rad
       correction_translation_sigma: 0.1    # m
+      # Estimate a factor on the four IMU noises online: covariance matching of the corrections'
+      # innovations, inflate only, capped. Stress unit -29 % at 0.5 s, park-rig +-1 % (README, "Why
+      # long intervals lose on the stress unit"); false keeps the configured noises (LIO-SAM)
+      adapt_noise: true
+      adapt_noise_window: 50               # corrections
+      adapt_noise_max_factor: 100.0        # cap on the variance factor (10x the sigmas)
+      adapt_noise_gain: 0.1                # per correction, in log of the factor
 
     # Interval policy (thesis chapter 3). The policy files in config/policies/ override this.
     interval_policy:

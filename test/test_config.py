@@ -64,6 +64,10 @@ def test_ros1_lio_sam_layout_is_read(tmp_path):
     ("lidarMinRange:=5000", r"lidarMinRange.*lidarMaxRange"),
     ("surroundingKeyframeRecentSeconds:=-1", r"surroundingKeyframeRecentSeconds.*>= 0"),
     ("imu_preintegration.correction_translation_sigma:=0", r"correction_translation_sigma.*> 0"),
+    ("imu_preintegration.adapt_noise_window:=1", r"adapt_noise_window = 1: must be >= 2"),
+    ("imu_preintegration.adapt_noise_max_factor:=0.5", r"adapt_noise_max_factor = 0.5: must be >= 1"),
+    ("imu_preintegration.adapt_noise_gain:=0", r"adapt_noise_gain = 0.0: must be in \(0, 1\]"),
+    ("imu_preintegration.adapt_noise:=maybe", r"adapt_noise = 'maybe'"),
 ])
 def test_invalid_values_name_the_parameter(override, match):
     with pytest.raises(ConfigError, match=match):

@@ -34,6 +34,7 @@ import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
 from .geometry import make_pose, skew
+from .imu_noise import NoiseAdapter, joint_covariance, prediction_innovation, preintegration_params
 from .transform_fusion import TransformFusion
 
 if TYPE_CHECKING:
@@ -157,6 +158,7 @@ class ImuPreintegrator:
         max_imu_gap: float = 0.1,
         outage_gap: float = 0.5,
         buffer_duration: float = 10.0,
+        noise_adapter: NoiseAdapter | None = None,
     ) -> None:
         """Sigmas of poses are (roll, pitch, yaw in rad, x, y, z in m), GTSAM's Pose3 order.
 
@@ -166,6 +168,8 @@ class ImuPreintegrator:
         one sample over it would be garbage), lidar odometry during it is counted and skipped,
         and the graph re-initializes once when the IMU returns (keeping the bias estimate).
         ``buffer_duration`` (s): IMU kept while no lidar odometry arrives.
+        ``noise_adapter``: estimate a factor on the four IMU noises online from the innovations
+        of the corrections (``core/imu_noise.py``); None keeps the configured noises.
         """
         for name, value in (("gravity", gravity), ("acc_noise", acc_noise),
                             ("gyr_noise", gyr_noise), ("acc_bias_walk", acc_bias_walk),
@@ -176,14 +180,14 @@ class ImuPreintegrator:
                 raise ValueError(f"{name} = {value!r}: must be a positive number")
         if reset_interval < 2:
             raise ValueError(f"reset_interval = {reset_interval}: must be >= 2 keys")
-        self._pim_params = gtsam.PreintegrationParams.MakeSharedU(gravity)
-        self._pim_params.setAccelerometerCovariance(np.eye(3) * acc_noise ** 2)
-        self._pim_params.setGyroscopeCovariance(np.eye(3) * gyr_noise ** 2)
-        # error committed when integrating position from velocity (LIO-SAM's 1e-4)
-        self._pim_params.setIntegrationCovariance(np.eye(3) * integration_sigma ** 2)
+        self._noise = (gravity, acc_noise, gyr_noise, integration_sigma)
+        self.noise_adapter = noise_adapter
+        self._noise_factor = 1.0
+        self._pim_params = preintegration_params(*self._noise, 1.0)
         self._prior_pose_noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(prior_pose_sigmas, float))
         self._prior_vel_noise = gtsam.noiseModel.Isotropic.Sigma(3, prior_velocity_sigma)
         self._prior_bias_noise = gtsam.noiseModel.Isotropic.Sigma(6, prior_bias_sigma)
+        self._correction_var = np.asarray(correction_sigmas, float) ** 2
         self._correction_noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(correction_sigmas, float))
         self._degenerate_noise = gtsam.noiseModel.Diagonal.Sigmas(
             np.asarray(degenerate_correction_sigmas, float))
@@ -213,12 +217,15 @@ class ImuPreintegrator:
         self._last_lidar_pose = np.eye(4)
         # IMU outage: the newest IMU time when it began (None: no outage)
         self._outage_since: float | None = None
-        self.stats: dict[str, int] = {
+        self._since_init = 0   # corrections since the last initialization (velocity learnt)
+        self.stats: dict[str, int | float] = {
             "imu_samples": 0, "imu_rejected": 0, "imu_gaps": 0, "corrections": 0,
             "initializations": 0, "failure_resets": 0, "graph_resets": 0,
             "lidar_rejected": 0, "degenerate_corrections": 0,
             "imu_outages": 0, "corrections_without_imu": 0,
         }
+        if noise_adapter is not None:
+            self.stats.update(noise_adapter.summary())
 
     # ------------------------------------------------------------------ state
     @property
@@ -335,12 +342,15 @@ class ImuPreintegrator:
         graph.add(gtsam.ImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), pim))
         graph.add(gtsam.BetweenFactorConstantBias(
             B(k - 1), B(k), gtsam.imuBias.ConstantBias(),
-            gtsam.noiseModel.Diagonal.Sigmas(math.sqrt(pim.deltaTij()) * self._bias_walk)))
+            gtsam.noiseModel.Diagonal.Sigmas(
+                math.sqrt(pim.deltaTij() * self._noise_factor) * self._bias_walk)))
         if degenerate:
             self.stats["degenerate_corrections"] += 1
         graph.add(gtsam.PriorFactorPose3(X(k), _pose3(imu_pose),
                                          self._degenerate_noise if degenerate else self._correction_noise))
         predicted = pim.predict(self._state, self._bias_est)
+        if self.noise_adapter is not None and not degenerate and self._since_init >= 2:
+            self._observe_innovation(pim, predicted, imu_pose)
         values = gtsam.Values()
         values.insert(X(k), predicted.pose())
         values.insert(V(k), predicted.velocity())
@@ -366,6 +376,7 @@ class ImuPreintegrator:
         self._set_state(t, state, bias)
         self._last_lidar_pose = pose
         self._key += 1
+        self._since_init += 1
         self._ready = True
         self.stats["corrections"] += 1
         return CorrectionResult("corrected", "", self.state, self._repropagate())
@@ -390,6 +401,21 @@ class ImuPreintegrator:
                                 np.asarray(acc_b, float), np.asarray(gyr_b, float))
 
     # ------------------------------------------------------------------ internals
+    def _observe_innovation(self, pim: gtsam.PreintegratedImuMeasurements,
+                            predicted: gtsam.NavState, imu_pose: np.ndarray) -> None:
+        """Give the noise adapter this correction's innovation and its predicted covariance
+        (:func:`prediction_innovation`); a new factor scales the next IMU factors' noise."""
+        k = self._key - 1
+        start_cov = joint_covariance(self._isam, (X(k), V(k), B(k)))
+        residual, cov, start = prediction_innovation(pim, self._state, self._bias_est, predicted,
+                                                     imu_pose, start_cov)
+        factor = self.noise_adapter.observe(residual, cov / self._noise_factor,
+                                            start + np.diag(self._correction_var))
+        self.stats.update(self.noise_adapter.summary())
+        if factor != self._noise_factor:
+            self._noise_factor = factor
+            self._pim_params = preintegration_params(*self._noise, factor)
+
     def _check_pose(self, t: float, pose: np.ndarray) -> None:
         problem = ""
         if pose.shape != (4, 4) or not np.isfinite(pose).all() or not math.isfinite(t):
@@ -479,6 +505,7 @@ class ImuPreintegrator:
         self._last_lidar_pose = imu_pose @ self._imu_to_lidar
         self._drop_samples_until(t)
         self._key = 1
+        self._since_init = 0
         self._initialized = True
         self._ready = False
         self.stats["initializations"] += 1
@@ -556,7 +583,9 @@ class OdometryThinning:
 
 
 def get_imu_preintegrator(params: Params) -> ImuPreintegrator:
-    """The estimator with the IMU noises, gravity and lidar<-IMU translation of ``params``."""
+    """The estimator with the IMU noises, gravity and lidar<-IMU translation of ``params``
+    (and the online noise estimation when ``imu_preintegration.adapt_noise``)."""
+    ip = params.imu_preintegration
     return ImuPreintegrator(
         gravity=params.imuGravity,
         acc_noise=params.imuAccNoise,
@@ -564,6 +593,7 @@ def get_imu_preintegrator(params: Params) -> ImuPreintegrator:
         acc_bias_walk=params.imuAccBiasN,
         gyr_bias_walk=params.imuGyrBiasN,
         imu_in_lidar=params.extrinsic_trans,
-        correction_sigmas=(params.imu_preintegration.correction_rotation_sigma,) * 3
-        + (params.imu_preintegration.correction_translation_sigma,) * 3,
+        correction_sigmas=(ip.correction_rotation_sigma,) * 3 + (ip.correction_translation_sigma,) * 3,
+        noise_adapter=NoiseAdapter(window=ip.adapt_noise_window, max_factor=ip.adapt_noise_max_factor,
+                                   gain=ip.adapt_noise_gain) if ip.adapt_noise else None,
     )

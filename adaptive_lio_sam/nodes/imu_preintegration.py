@@ -204,7 +204,10 @@ class ImuPreintegrationNode(Node):
             f"{self.cpu_per_imu_message * 1e6:.0f} us per IMU message; corrections "
             f"{s['corrections']}, initializations {s['initializations']}, "
             f"failure resets {s['failure_resets']}, IMU outages {s['imu_outages']} (lidar "
-            f"odometry without IMU {s['corrections_without_imu']})", flush=True)
+            f"odometry without IMU {s['corrections_without_imu']})"
+            + (f"; IMU noise factor {s['imu_noise_factor']:.3g} on variance (adapt_noise, "
+               f"{s['imu_noise_observations']} innovations)" if "imu_noise_factor" in s else ""),
+            flush=True)
         write_node_summary(self, self.params, {
             "imu_messages": self.imu_messages, "cpu_per_imu_message_s": self.cpu_per_imu_message,
             **s})

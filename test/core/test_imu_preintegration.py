@@ -8,6 +8,7 @@ import pytest
 
 from adaptive_lio_sam.config import Params
 from adaptive_lio_sam.core.geometry import make_pose, quat_to_rot, so3_log
+from adaptive_lio_sam.core.imu_noise import NoiseAdapter
 from adaptive_lio_sam.core.imu_preintegration import (
     ImuInputError,
     ImuOdometry,
@@ -461,3 +462,97 @@ def test_the_correction_sigmas_of_the_parameters_set_how_far_a_lidar_pose_pulls(
     # the state more certain, so the pull grows less than the sigma shrinks); equal offsets
     # would mean the parameter never reached the estimator
     assert offsets[0.02] > offsets[0.1] + 0.01, offsets
+
+
+def noisy_imu_run(noise_scale: float, *, seed: int = 0,
+                  duration: float = 50.0) -> tuple[np.ndarray, ImuPreintegrator]:
+    """The circle of :class:`Simulation` with white IMU noise ``noise_scale`` times the
+    configured (LIO-SAM's) sigmas and lidar poses with the noise of their correction sigmas
+    (1 mm / 1 mrad, so that the IMU's share of the innovation shows), corrected every 0.25 s
+    with the noise estimation on (its default window and gain; cap 1000: not the limit here).
+    Returns the variance factor after each correction and the estimator."""
+    rng = np.random.default_rng(seed)
+    p, sigma, period = Params(), 1e-3, 0.25
+    adapter = NoiseAdapter(max_factor=1000.0)
+    est = ImuPreintegrator(**lidar_noise_params(correction_sigmas=(sigma,) * 6,
+                                                noise_adapter=adapter))
+    sim = Simulation(est)
+    acc_sigma = noise_scale * p.imuAccNoise / np.sqrt(IMU_DT)
+    gyr_sigma = noise_scale * p.imuGyrNoise / np.sqrt(IMU_DT)
+    factors = []
+    for k in range(int(duration / period)):
+        t = k * period
+        while (ti := sim.next_imu * IMU_DT + IMU_OFFSET) <= t + LIDAR_LATENCY:
+            est.add_imu(ti, sim.runner.actualSpecificForce(ti) + rng.normal(0, acc_sigma, 3),
+                        sim.runner.actualAngularVelocity(ti) + rng.normal(0, gyr_sigma, 3))
+            sim.next_imu += 1
+        pose = sim.scenario.pose(t).compose(gtsam.Pose3.Expmap(rng.normal(0, sigma, 6))).matrix()
+        assert est.add_lidar_odometry(t, pose).status in ("initialized", "corrected")
+        factors.append(adapter.factor)
+    return np.array(factors), est
+
+
+def test_noise_estimation_finds_a_ten_times_noisier_imu() -> None:
+    # true sigmas 10x the configured: the factor on variance should reach ~100. Measured on
+    # seeds 0-4: final 84-114, geometric mean over the second half 90-113 (the state the
+    # prediction starts from is only as certain as the factor of its time: 220-460 early)
+    factors, est = noisy_imu_run(10.0)
+    half = factors[len(factors) // 2:]
+    assert 60.0 < factors[-1] < 160.0, factors[-1]
+    assert 70.0 < np.exp(np.log(half).mean()) < 150.0, half
+    adapter = est.noise_adapter
+    # at the estimated factor the innovations are consistent with their predicted covariance
+    for block in (slice(0, 3), slice(3, 6)):
+        assert 0.6 < adapter.mean_nis(adapter.factor, block) < 1.4
+    # with the configured noises they were not (~20 per dof, here clipped at NIS_CLIP = 4)
+    assert adapter.mean_nis(1.0) > 3.0
+    assert est.stats["imu_noise_factor"] == adapter.factor
+    assert est.stats["imu_noise_observations"] == len(factors) - 3   # from the third correction
+
+
+def test_noise_estimation_keeps_an_imu_that_matches_its_noise_model() -> None:
+    # measured on seeds 0-4: 1.0 all the way (inflate only: never below 1; the 3-sigma test on
+    # the window's mean keeps sampling noise from inflating it: with a 2-sigma test, up to 6)
+    factors, est = noisy_imu_run(1.0)
+    assert factors.min() == 1.0 and factors.max() < 1.5, factors.max()
+    assert 0.6 < est.noise_adapter.mean_nis(1.0) < 1.4
+
+
+def test_one_wild_correction_barely_moves_the_noise_factor() -> None:
+    # consistent innovations, and once one 500 sigmas off (a registration failure): the
+    # window's largest NIS is left out of its mean (only clipped at NIS_CLIP, it moved the
+    # factor up to 3.7 on this seed with a 20-correction window). (In the estimator
+    # such a correction also corrupts the state the next ones are predicted from: their
+    # innovations are large too, and then the factor does grow.)
+    rng = np.random.default_rng(1)
+    adapter = NoiseAdapter()
+    cov_unit, cov_fixed = np.eye(6) * 1e-6, np.eye(6) * 1e-4
+    for k in range(200):
+        residual = rng.normal(0, np.sqrt(1e-6 + 1e-4), 6) * (500.0 if k == 100 else 1.0)
+        adapter.observe(residual, cov_unit, cov_fixed)
+        assert adapter.factor < 1.5, (k, adapter.factor)
+
+
+def test_noise_estimation_is_on_by_default_and_its_parameters_reach_it() -> None:
+    est = get_imu_preintegrator(Params())
+    assert est.noise_adapter is not None and est.stats["imu_noise_factor"] == 1.0
+    params = Params()
+    ip = params.imu_preintegration
+    ip.adapt_noise_window, ip.adapt_noise_max_factor = 20, 30.0
+    adapter = get_imu_preintegrator(params).noise_adapter
+    assert (adapter.window, adapter.max_factor, adapter.gain) == (20, 30.0, ip.adapt_noise_gain)
+    ip.adapt_noise = False
+    off = get_imu_preintegrator(params)
+    assert off.noise_adapter is None and "imu_noise_factor" not in off.stats
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"window": 1}, r"window = 1: must be an integer >= 2"),
+    ({"max_factor": 0.5}, r"max_factor = 0.5: must be >= 1"),
+    ({"max_factor": float("inf")}, r"max_factor = inf"),
+    ({"gain": 0.0}, r"gain = 0.0: must be in \(0, 1\]"),
+    ({"gain": 1.5}, r"gain = 1.5"),
+])
+def test_noise_adapter_refuses_invalid_parameters(kwargs, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        NoiseAdapter(**kwargs)
