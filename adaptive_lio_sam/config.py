@@ -58,6 +58,10 @@ def _p(default: Any, doc: str, **kw: Any) -> Any:
     return field(default=default, metadata={"doc": doc, **kw})
 
 
+# best effort: every publisher matches (drivers); reliable: nothing lost in transport
+SENSOR_QOS_RELIABILITIES = ("best_effort", "reliable")
+
+
 # --------------------------------------------------------------------------------------------
 # Interval policy (this project's addition; thesis chapter 3)
 # --------------------------------------------------------------------------------------------
@@ -198,6 +202,10 @@ class Params:
     imuTopic: str = _p("imu_raw", "IMU (sensor_msgs/Imu)")
     odomTopic: str = _p("odometry/imu", "IMU-rate odometry published by imu_preintegration")
     gpsTopic: str = _p("gps/fix", "GPS (sensor_msgs/NavSatFix, converted to local ENU here)")
+    sensorQosReliability: str = _p(
+        "best_effort", "QoS of the cloud, IMU and GPS subscriptions: best_effort matches every "
+        "publisher (LIO-SAM's SensorDataQoS) but may lose messages under load; reliable loses "
+        "none but matches only reliable publishers (slam_run --lossless sets it: its player is)")
 
     # Frames
     lidarFrame: str = _p("base_link", "frame of the lidar")
@@ -374,6 +382,9 @@ def _validation_errors(p: Params) -> Iterable[str]:
     for name in ("loopClosureYawSearch", "loopClosureMaxDriftRatio", "loopClosureMinConstraint"):
         if not (getattr(p, name) >= 0 and math.isfinite(getattr(p, name))):
             yield f"{name} = {getattr(p, name)!r}: must be a number >= 0"
+    if p.sensorQosReliability not in SENSOR_QOS_RELIABILITIES:
+        yield (f"sensorQosReliability = {p.sensorQosReliability!r}: must be one of "
+               f"{', '.join(SENSOR_QOS_RELIABILITIES)}")
     if p.gpsGate not in ("innovation", "lio_sam"):
         yield f"gpsGate = {p.gpsGate!r}: must be innovation or lio_sam"
     for name in ("gpsMaxTimeOffset", "gpsLostAfter"):

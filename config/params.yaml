@@ -9,6 +9,9 @@
     imuTopic: "imu_raw"                    # sensor_msgs/Imu
     odomTopic: "odometry/imu"              # IMU-rate odometry (published by imu_preintegration)
     gpsTopic: "gps/fix"                    # sensor_msgs/NavSatFix (LIO-SAM wants navsat odometry; we convert)
+    # best_effort (LIO-SAM's SensorDataQoS) matches every driver; reliable loses nothing in
+    # transport but needs a reliable publisher (slam_run --lossless sets it for its player)
+    sensorQosReliability: "best_effort"
 
     # Frames
     lidarFrame: "base_link"

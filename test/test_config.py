@@ -68,6 +68,8 @@ def test_ros1_lio_sam_layout_is_read(tmp_path):
     ("imu_preintegration.adapt_noise_max_factor:=0.5", r"adapt_noise_max_factor = 0.5: must be >= 1"),
     ("imu_preintegration.adapt_noise_gain:=0", r"adapt_noise_gain = 0.0: must be in \(0, 1\]"),
     ("imu_preintegration.adapt_noise:=maybe", r"adapt_noise = 'maybe'"),
+    ("sensorQosReliability:=reliable_ish",
+     r"sensorQosReliability = 'reliable_ish': must be one of best_effort, reliable"),
 ])
 def test_invalid_values_name_the_parameter(override, match):
     with pytest.raises(ConfigError, match=match):

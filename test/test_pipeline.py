@@ -150,7 +150,10 @@ def test_run_folder_has_everything_a_user_keeps(runs):
         assert (run_dir / name).exists(), name
     assert set(SUMMARY_KEYS) <= set(s)
     assert s["policy"] == "adaptive"
-    assert load_params([run_dir / "params_effective.yaml"]).interval_policy.type == "adaptive"
+    effective = load_params([run_dir / "params_effective.yaml"])
+    assert effective.interval_policy.type == "adaptive"
+    # lossless: the nodes take the player's sensor topics reliably (nothing lost in transport)
+    assert effective.sensorQosReliability == "reliable"
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["series"]["policy"], "the policy's diagnostics were recorded"
     assert {"map_optimization", "image_projection"} <= set(metrics["per_node"])

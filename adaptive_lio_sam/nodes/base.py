@@ -36,10 +36,12 @@ __all__ = [
     "ScanStatusReporter",
     "QOS_SENSOR",
     "QOS_IMU",
+    "QOS_IMU_ODOMETRY",
     "QOS_INTERNAL",
     "QOS_LATCHED",
     "QOS_SCAN_STATUS",
     "SCAN_STATUS_TOPIC",
+    "sensor_qos",
 ]
 
 # Sensor input: best effort is compatible with every publisher (drivers and the bag player);
@@ -49,6 +51,22 @@ QOS_SENSOR = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
 # LIO-SAM keeps 2000 IMU messages: a slow subscriber with a short queue loses IMU data.
 QOS_IMU = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                      reliability=ReliabilityPolicy.BEST_EFFORT)
+# IMU-rate outputs: reliable, so that best-effort and reliable subscribers both match, and as
+# deep as LIO-SAM's IMU queue, so that a subscriber busy with a cloud does not lose them; our
+# own subscribers (image projection) take them reliably.
+QOS_IMU_ODOMETRY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
+                              reliability=ReliabilityPolicy.RELIABLE)
+
+
+def sensor_qos(params: Params, profile: QoSProfile) -> QoSProfile:
+    """``profile`` (QOS_SENSOR or QOS_IMU) with ``params.sensorQosReliability``: reliable in
+    lossless replay, where a message lost in transport under load changed the results."""
+    if params.sensorQosReliability != "reliable":
+        return profile
+    return QoSProfile(history=profile.history, depth=profile.depth,
+                      reliability=ReliabilityPolicy.RELIABLE)
+
+
 # Between our own nodes: reliable with room, so that nothing is lost in transport; a stage
 # that cannot keep up drops explicitly and reports it (ScanStatusReporter).
 QOS_INTERNAL = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,

@@ -36,6 +36,7 @@ from ..core.projection import (
 )
 from .base import (
     QOS_IMU,
+    QOS_IMU_ODOMETRY,
     QOS_INTERNAL,
     QOS_LATCHED,
     QOS_SENSOR,
@@ -43,6 +44,7 @@ from .base import (
     declare_params,
     exit_process,
     run_node,
+    sensor_qos,
     write_node_summary,
 )
 
@@ -58,12 +60,14 @@ class ImageProjectionNode(Node):
         self.params = p = declare_params(self)
         self.pipeline: ImageProjectionPipeline = get_image_projection_pipeline(p)
         self.status = ScanStatusReporter(self)
-        self.create_subscription(PointCloud2, p.pointCloudTopic, self._on_cloud, QOS_SENSOR)
+        self.create_subscription(PointCloud2, p.pointCloudTopic, self._on_cloud,
+                                 sensor_qos(p, QOS_SENSOR))
         # IMU-rate inputs arrive serialized and are read straight from their bytes (conversions:
         # a few us per message instead of rclpy's ~0.1-0.2 ms of message objects)
-        self.create_subscription(Imu, p.imuTopic, self._on_imu, QOS_IMU, raw=True)
+        self.create_subscription(Imu, p.imuTopic, self._on_imu, sensor_qos(p, QOS_IMU), raw=True)
+        # from our own reliable publisher (imu_preintegration): nothing lost in transport
         self.create_subscription(Odometry, topics.imu_incremental_topic(p.odomTopic), self._on_odom,
-                                 QOS_IMU, raw=True)
+                                 QOS_IMU_ODOMETRY, raw=True)
         self.pub_cloud = self.create_publisher(PointCloud2, topics.DESKEW_CLOUD_INFO, QOS_INTERNAL)
         self.pub_meta = self.create_publisher(DiagnosticArray, topics.DESKEW_CLOUD_INFO + topics.META_SUFFIX,
                                               QOS_INTERNAL)

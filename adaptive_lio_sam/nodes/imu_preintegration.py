@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 
 from .. import topics
@@ -37,7 +36,16 @@ from ..core.imu_preintegration import (
     TransformFusion,
     get_imu_preintegrator,
 )
-from .base import QOS_IMU, QOS_INTERNAL, declare_params, exit_process, run_node, write_node_summary
+from .base import (
+    QOS_IMU,
+    QOS_IMU_ODOMETRY,
+    QOS_INTERNAL,
+    declare_params,
+    exit_process,
+    run_node,
+    sensor_qos,
+    write_node_summary,
+)
 
 try:  # tf2_ros is not on PyPI; the odometry messages carry the same transform
     from geometry_msgs.msg import TransformStamped
@@ -45,10 +53,6 @@ try:  # tf2_ros is not on PyPI; the odometry messages carry the same transform
 except ImportError:  # pragma: no cover - depends on the install
     TransformBroadcaster = None
 
-# IMU-rate outputs: reliable, so that best-effort and reliable subscribers both match, and as
-# deep as LIO-SAM's IMU queue, so that a subscriber busy with a cloud does not lose them.
-QOS_IMU_ODOMETRY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
-                              reliability=ReliabilityPolicy.RELIABLE)
 PATH_PERIOD = 0.1     # s between two poses of the IMU path (LIO-SAM)
 PATH_HISTORY = 1.0    # s of path kept before the latest mapping odometry (LIO-SAM)
 
@@ -71,7 +75,7 @@ class ImuPreintegrationNode(Node):
 
         # Inputs arrive serialized and are read from their bytes, outputs are written as bytes
         # (conversions: a few us per message where rclpy's message objects cost 0.1-0.4 ms)
-        self.create_subscription(Imu, p.imuTopic, self._on_imu, QOS_IMU, raw=True)
+        self.create_subscription(Imu, p.imuTopic, self._on_imu, sensor_qos(p, QOS_IMU), raw=True)
         # served before the IMU (nodes/spin.py): what makes lossless runs repeatable
         self.spin_priority = (self.create_subscription(
             Odometry, topics.MAPPING_ODOMETRY_INCREMENTAL, self._on_correction, QOS_INTERNAL,

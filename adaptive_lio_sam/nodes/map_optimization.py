@@ -59,6 +59,7 @@ from .base import (
     declare_params,
     exit_process,
     run_node,
+    sensor_qos,
 )
 
 # How long a processed scan's terminal status waits for the interval policy's answer (its
@@ -98,7 +99,7 @@ class MapOptimizationNode(Node):
                                  raw=True)
         self.create_subscription(DiagnosticArray, topics.FEATURE_CLOUD_INFO + topics.META_SUFFIX,
                                  self._on_meta, QOS_INTERNAL)
-        self.create_subscription(NavSatFix, p.gpsTopic, self._on_gps, QOS_SENSOR)
+        self.create_subscription(NavSatFix, p.gpsTopic, self._on_gps, sensor_qos(p, QOS_SENSOR))
         # transient-local like the publisher (a late start still gets the latest interval), but a
         # queue: the budget policy answers a keyframe twice (covariance and cost) within a
         # millisecond, and the horizon counts the answers

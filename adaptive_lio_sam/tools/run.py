@@ -172,6 +172,10 @@ def run_pipeline(cfg: RunConfig, params: Params) -> int:
         folder.logs.mkdir(parents=True, exist_ok=True)
         params.savePCD = True
         params.savePCDDirectory = str(folder.path.resolve())
+        if cfg.lossless:
+            # the player publishes reliably: nothing may be lost in transport (under load a
+            # best-effort IMU or GPS message was, and the results changed)
+            params.sensorQosReliability = "reliable"
         write_params_yaml(params, folder.params)
         # (nothing of the pipeline runs before this point: pre-checks go in main())
         from ..runner.monitor import RunMonitor
