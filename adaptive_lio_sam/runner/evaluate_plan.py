@@ -24,8 +24,9 @@ __all__ = ["EvaluateError", "RunSpec", "parse_policies", "parse_sweep", "plan_ru
            "reuse_conflict", "bag_context", "parse_grid", "plan_sensitivity", "SENSITIVITY_GRID",
            "SENSITIVITY_FACTORS"]
 
-# the parameters that only say where a run folder is: never a reason to redo a run
-_LOCATION_PARAMS = ("savePCD", "savePCDDirectory")
+# the parameters slam_run sets itself for every run, never a reason to redo one: where its
+# folder is, and the sensor QoS of lossless replay (the replay mode is compared on its own)
+_LOCATION_PARAMS = ("savePCD", "savePCDDirectory", "sensorQosReliability")
 # --sensitivity: each policy type's main parameters (README "Interval policies"), changed one at
 # a time from the policy's file: numbers to SENSITIVITY_FACTORS times their value there, words
 # to the listed alternatives
