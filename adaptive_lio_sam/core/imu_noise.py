@@ -6,7 +6,7 @@ rotation in the predicted body frame, position in the odometry frame) has the co
 ``S = f * P + F``: ``P`` the preintegrated measurement covariance with the configured noises
 (position rotated to the odometry frame), ``f`` the factor on the IMU's variances, ``F`` the
 correction noise plus the uncertainty of the state predicted from (the joint marginal of the
-last pose and velocity, carried through the prediction; the biases' is left out). The
+last pose, velocity and bias, carried through the prediction). The
 normalized innovation squared (NIS) per degree of freedom, ``r^T S^-1 r / dof``, then has mean 1.
 
 :class:`NoiseAdapter` keeps the last ``window`` innovations with their ``P`` and ``F`` and finds
@@ -29,7 +29,10 @@ from collections import deque
 import gtsam
 import numpy as np
 
-__all__ = ["NoiseAdapter", "NIS_CLIP", "preintegration_params", "prediction_innovation"]
+from .geometry import skew
+
+__all__ = ["NoiseAdapter", "NIS_CLIP", "joint_covariance", "preintegration_params",
+           "prediction_innovation"]
 
 # NIS per dof above this counts as this in the solve (2 sigma on average per dof; a consistent
 # 3-dof block exceeds it 0.7 % of the time): one wild correction then adds at most 3 / window
@@ -175,8 +178,7 @@ def prediction_innovation(pim: gtsam.PreintegratedImuMeasurements, start: gtsam.
         d_p = np.asarray(pim.deltaPij(), dtype=float)
         j_s = np.zeros((6, 15))
         j_s[:3, :3] = pim.deltaRij().matrix().T
-        j_s[3:, :3] = -r_i @ np.array([[0.0, -d_p[2], d_p[1]], [d_p[2], 0.0, -d_p[0]],
-                                       [-d_p[1], d_p[0], 0.0]])
+        j_s[3:, :3] = -r_i @ skew(d_p)
         j_s[3:, 3:6] = r_i
         j_s[3:, 6:9] = np.eye(3) * pim.deltaTij()
         b0 = np.asarray(bias.vector(), dtype=float)
