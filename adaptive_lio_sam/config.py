@@ -178,6 +178,18 @@ class ImuPreintegrationParams:
         100.0, "cap of adapt_noise's factor on the IMU noise variances (100 = 10x the sigmas)")
     adapt_noise_gain: float = _p(
         0.1, "fraction of the way (in log) adapt_noise's factor moves to its target per correction")
+    zero_velocity: bool = _p(
+        True, "pin the velocity at zero while the lidar poses stand still (non-degenerate matches "
+        "within zero_velocity_radius / _rotation over zero_velocity_min_span); false: LIO-SAM")
+    zero_velocity_radius: float = _p(0.02, "m, how far apart poses at rest may be (registration noise)")
+    zero_velocity_rotation: float = _p(0.01, "rad, how far apart the attitudes at rest may be")
+    zero_velocity_min_span: float = _p(0.3, "s, how long the poses must stand still to be rest")
+    zero_velocity_sigma: float = _p(0.01, "m/s, sigma of the zero-velocity prior at rest")
+    prior_acc_bias_sigma: float = _p(
+        0.1, "m/s^2, sigma of the accelerometer bias prior at initialization (LIO-SAM's "
+        "priorBiasNoise 1e-3 claims a known bias; 0.1 is a MEMS unit's turn-on bias, ~10 mg)")
+    prior_gyr_bias_sigma: float = _p(
+        1e-3, "rad/s, sigma of the gyroscope bias prior at initialization (LIO-SAM's priorBiasNoise)")
 
 
 @dataclass
@@ -427,7 +439,9 @@ def _validation_errors(p: Params) -> Iterable[str]:
     if not (rate >= 0 and math.isfinite(rate)):
         yield (f"imu_preintegration.incremental_odometry_rate = {rate}: must be >= 0 Hz "
                "(0 publishes every IMU message)")
-    for name in ("correction_rotation_sigma", "correction_translation_sigma"):
+    for name in ("correction_rotation_sigma", "correction_translation_sigma", "zero_velocity_radius",
+                 "zero_velocity_rotation", "zero_velocity_min_span", "zero_velocity_sigma",
+                 "prior_acc_bias_sigma", "prior_gyr_bias_sigma"):
         v = getattr(p.imu_preintegration, name)
         if not (v > 0 and math.isfinite(v)):
             yield f"imu_preintegration.{name} = {v}: must be > 0"

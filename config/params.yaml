@@ -129,6 +129,19 @@
       adapt_noise_window: 50               # corrections
       adapt_noise_max_factor: 100.0        # cap on the variance factor (10x the sigmas)
       adapt_noise_gain: 0.1                # per correction, in log of the factor
+      # Zero-velocity priors while the lidar poses stand still (non-degenerate matches within
+      # the radius and rotation over the span): at start-up they keep a poor IMU's unexplained
+      # specific force out of the velocity (README, "Zero-velocity updates"); false: LIO-SAM
+      zero_velocity: true
+      zero_velocity_radius: 0.02           # m
+      zero_velocity_rotation: 0.01         # rad
+      zero_velocity_min_span: 0.3          # s
+      zero_velocity_sigma: 0.01            # m/s
+      # Priors on the initial biases. LIO-SAM's priorBiasNoise is 1e-3 for both; with it the
+      # zero-velocity priors push a poor accelerometer's error into the attitude (a 4 deg tilt
+      # on the stress unit); 0.1 m/s^2 is a MEMS unit's turn-on bias (about 10 mg)
+      prior_acc_bias_sigma: 0.1            # m/s^2
+      prior_gyr_bias_sigma: 0.001          # rad/s
 
     # Interval policy (thesis chapter 3). The policy files in config/policies/ override this.
     interval_policy:

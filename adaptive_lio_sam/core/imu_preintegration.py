@@ -18,8 +18,8 @@ Timing: an IMU sample at ``t_i`` holds over ``(t_{i-1}, t_i]`` (the convention o
 it, so that each IMU factor spans exactly the time between its two lidar poses and no sample is
 lost or counted twice.
 
-LIO-SAM's transform fusion (:class:`TransformFusion`) is in ``core/transform_fusion.py``,
-re-exported here.
+LIO-SAM's transform fusion (:class:`TransformFusion`) and the thinning of the incremental IMU
+odometry are in ``core/transform_fusion.py``, re-exported here.
 """
 from __future__ import annotations
 
@@ -35,7 +35,8 @@ from gtsam.symbol_shorthand import B, V, X
 
 from .geometry import make_pose, skew
 from .imu_noise import NoiseAdapter, joint_covariance, prediction_innovation, preintegration_params
-from .transform_fusion import TransformFusion
+from .transform_fusion import OdometryThinning, TransformFusion
+from .zero_velocity import RestDetector
 
 if TYPE_CHECKING:
     from ..config import Params
@@ -149,7 +150,7 @@ class ImuPreintegrator:
         integration_sigma: float = 1e-4,
         prior_pose_sigmas: Sequence[float] = (1e-2,) * 6,
         prior_velocity_sigma: float = 1e4,
-        prior_bias_sigma: float = 1e-3,
+        prior_bias_sigma: float | Sequence[float] = 1e-3,
         correction_sigmas: Sequence[float] = (0.05, 0.05, 0.05, 0.1, 0.1, 0.1),
         degenerate_correction_sigmas: Sequence[float] = (1.0,) * 6,
         reset_interval: int = 100,
@@ -159,6 +160,8 @@ class ImuPreintegrator:
         outage_gap: float = 0.5,
         buffer_duration: float = 10.0,
         noise_adapter: NoiseAdapter | None = None,
+        rest_detector: RestDetector | None = None,
+        zero_velocity_sigma: float = 0.01,
     ) -> None:
         """Sigmas of poses are (roll, pitch, yaw in rad, x, y, z in m), GTSAM's Pose3 order.
 
@@ -170,6 +173,9 @@ class ImuPreintegrator:
         ``buffer_duration`` (s): IMU kept while no lidar odometry arrives.
         ``noise_adapter``: estimate a factor on the four IMU noises online from the innovations
         of the corrections (``core/imu_noise.py``); None keeps the configured noises.
+        ``prior_bias_sigma``: one sigma for the initial biases or (accelerometer, gyroscope).
+        ``rest_detector``: states it finds at rest get a zero-velocity prior of
+        ``zero_velocity_sigma`` m/s (``core/zero_velocity.py``); None: never, as LIO-SAM.
         """
         for name, value in (("gravity", gravity), ("acc_noise", acc_noise),
                             ("gyr_noise", gyr_noise), ("acc_bias_walk", acc_bias_walk),
@@ -186,7 +192,10 @@ class ImuPreintegrator:
         self._pim_params = preintegration_params(*self._noise, 1.0)
         self._prior_pose_noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(prior_pose_sigmas, float))
         self._prior_vel_noise = gtsam.noiseModel.Isotropic.Sigma(3, prior_velocity_sigma)
-        self._prior_bias_noise = gtsam.noiseModel.Isotropic.Sigma(6, prior_bias_sigma)
+        acc_b, gyr_b = np.broadcast_to(np.asarray(prior_bias_sigma, float), (2,))
+        self._prior_bias_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([acc_b] * 3 + [gyr_b] * 3))
+        self.rest_detector = rest_detector
+        self._zero_velocity_noise = gtsam.noiseModel.Isotropic.Sigma(3, zero_velocity_sigma)
         self._correction_var = np.asarray(correction_sigmas, float) ** 2
         self._correction_noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(correction_sigmas, float))
         self._degenerate_noise = gtsam.noiseModel.Diagonal.Sigmas(
@@ -222,7 +231,7 @@ class ImuPreintegrator:
             "imu_samples": 0, "imu_rejected": 0, "imu_gaps": 0, "corrections": 0,
             "initializations": 0, "failure_resets": 0, "graph_resets": 0,
             "lidar_rejected": 0, "degenerate_corrections": 0,
-            "imu_outages": 0, "corrections_without_imu": 0,
+            "imu_outages": 0, "corrections_without_imu": 0, "zero_velocity_priors": 0,
         }
         if noise_adapter is not None:
             self.stats.update(noise_adapter.summary())
@@ -348,6 +357,10 @@ class ImuPreintegrator:
             self.stats["degenerate_corrections"] += 1
         graph.add(gtsam.PriorFactorPose3(X(k), _pose3(imu_pose),
                                          self._degenerate_noise if degenerate else self._correction_noise))
+        if self.rest_detector is not None:
+            for key in self.rest_detector.observe(t, pose, k, degenerate):
+                graph.add(gtsam.PriorFactorVector(V(key), np.zeros(3), self._zero_velocity_noise))
+                self.stats["zero_velocity_priors"] += 1
         predicted = pim.predict(self._state, self._bias_est)
         if self.noise_adapter is not None and not degenerate and self._since_init >= 2:
             self._observe_innovation(pim, predicted, imu_pose)
@@ -501,6 +514,9 @@ class ImuPreintegrator:
         values.insert(V(0), vel)
         values.insert(B(0), zero_bias)
         self._isam.update(graph, values)
+        if self.rest_detector is not None:
+            self.rest_detector.reset()
+            self.rest_detector.observe(t, imu_pose @ self._imu_to_lidar, 0, False)
         self._set_state(t, gtsam.NavState(pose, vel), zero_bias)
         self._last_lidar_pose = imu_pose @ self._imu_to_lidar
         self._drop_samples_until(t)
@@ -528,6 +544,8 @@ class ImuPreintegrator:
         values.insert(V(0), self._state.velocity())
         values.insert(B(0), self._bias_est)
         self._isam.update(graph, values)
+        if self.rest_detector is not None:
+            self.rest_detector.rekey_last(0)
         self._key = 1
         self.stats["graph_resets"] += 1
 
@@ -560,31 +578,9 @@ class ImuPreintegrator:
         return ImuOdometry(t, imu_pose @ self._imu_to_lidar, velocity, omega)
 
 
-class OdometryThinning:
-    """Which IMU-rate odometries go out on ``odometry/imu_incremental`` at ``rate`` Hz (0: all):
-    the first of each ``1 / rate`` s bin of absolute stamp time. The bins do not depend on the
-    sample the integration (re)started at, so the published stamps are the same in the node
-    graph and the offline pipeline even when a correction reaches the node a message later
-    than the lossless player's order (a phase counted from the first odometry made the whole
-    run's odometry stamps depend on that race)."""
-
-    def __init__(self, rate: float) -> None:
-        self.period_ns = round(1e9 / rate) if rate > 0 else 0
-        self._bin: int | None = None
-
-    def keep(self, stamp_ns: int) -> bool:
-        if not self.period_ns:
-            return True
-        b = int(stamp_ns) // self.period_ns
-        if b == self._bin:
-            return False
-        self._bin = b
-        return True
-
-
 def get_imu_preintegrator(params: Params) -> ImuPreintegrator:
     """The estimator with the IMU noises, gravity and lidar<-IMU translation of ``params``
-    (and the online noise estimation when ``imu_preintegration.adapt_noise``)."""
+    (and the online noise estimation and the zero-velocity updates when enabled)."""
     ip = params.imu_preintegration
     return ImuPreintegrator(
         gravity=params.imuGravity,
@@ -594,6 +590,10 @@ def get_imu_preintegrator(params: Params) -> ImuPreintegrator:
         gyr_bias_walk=params.imuGyrBiasN,
         imu_in_lidar=params.extrinsic_trans,
         correction_sigmas=(ip.correction_rotation_sigma,) * 3 + (ip.correction_translation_sigma,) * 3,
+        prior_bias_sigma=(ip.prior_acc_bias_sigma, ip.prior_gyr_bias_sigma),
         noise_adapter=NoiseAdapter(window=ip.adapt_noise_window, max_factor=ip.adapt_noise_max_factor,
                                    gain=ip.adapt_noise_gain) if ip.adapt_noise else None,
+        rest_detector=RestDetector(ip.zero_velocity_radius, ip.zero_velocity_rotation,
+                                   ip.zero_velocity_min_span) if ip.zero_velocity else None,
+        zero_velocity_sigma=ip.zero_velocity_sigma,
     )

@@ -1,6 +1,7 @@
 """LIO-SAM's transform fusion (its imuPreintegration.cpp's TransformFusion class): the IMU-rate
 odometry of :mod:`adaptive_lio_sam.core.imu_preintegration` re-anchored on the latest mapping
-odometry, for a smooth IMU-rate pose that includes loop closures.
+odometry, for a smooth IMU-rate pose that includes loop closures; and the thinning of the IMU
+odometry published for image projection.
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from .geometry import make_pose, pose_inverse, rot_slerp
 if TYPE_CHECKING:
     from .imu_preintegration import ImuOdometry
 
-__all__ = ["TransformFusion"]
+__all__ = ["TransformFusion", "OdometryThinning"]
 
 
 class TransformFusion:
@@ -92,3 +93,25 @@ class TransformFusion:
         p0, p1 = self._poses[i - 1], self._poses[i]
         s = (t - t0) / (t1 - t0)
         return make_pose(rot_slerp(p0[:3, :3], p1[:3, :3], s), (1 - s) * p0[:3, 3] + s * p1[:3, 3])
+
+
+class OdometryThinning:
+    """Which IMU-rate odometries go out on ``odometry/imu_incremental`` at ``rate`` Hz (0: all):
+    the first of each ``1 / rate`` s bin of absolute stamp time. The bins do not depend on the
+    sample the integration (re)started at, so the published stamps are the same in the node
+    graph and the offline pipeline even when a correction reaches the node a message later
+    than the lossless player's order (a phase counted from the first odometry made the whole
+    run's odometry stamps depend on that race)."""
+
+    def __init__(self, rate: float) -> None:
+        self.period_ns = round(1e9 / rate) if rate > 0 else 0
+        self._bin: int | None = None
+
+    def keep(self, stamp_ns: int) -> bool:
+        if not self.period_ns:
+            return True
+        b = int(stamp_ns) // self.period_ns
+        if b == self._bin:
+            return False
+        self._bin = b
+        return True
