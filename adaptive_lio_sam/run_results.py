@@ -6,6 +6,7 @@ node graph's run folder.
 from __future__ import annotations
 
 import json
+import math
 import resource
 import signal
 import sys
@@ -51,6 +52,9 @@ def mapping_cycle_row(stamp: float, res: CycleResult, wall_ms: float, cpu_s: flo
         "x": float(res.pose[0, 3]), "y": float(res.pose[1, 3]), "z": float(res.pose[2, 3]),
         "innovation_m": round(res.innovation_translation, 5),
         "innovation_rad": round(res.innovation_rotation, 6),
+        "fitness_m": None if math.isnan(res.fitness) else round(res.fitness, 5),
+        "correspondences": res.correspondences,
+        "min_eigenvalue": None if math.isnan(res.min_eigenvalue) else round(res.min_eigenvalue, 3),
     }
     if res.covariance_ros is not None:
         from .core.interval_policy import pose_covariance_traces

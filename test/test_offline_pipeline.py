@@ -241,3 +241,18 @@ def test_slam_run_offline_writes_the_node_graphs_run_folder(tiny_bag, runs, tmp_
     traj = folder.read_trajectory()
     _, poses = runs["static_0.1"].trajectory()
     assert np.abs(traj.poses[:, :3, 3] - poses[:, :3, 3]).max() < 1e-9
+
+
+def test_every_mapping_cycle_logs_how_well_the_scan_fit(runs):
+    """The cycle log carries the registration's fit (RMS point-to-surface distance, accepted
+    correspondences, the smallest eigenvalue of J^T J): what tells a wrong convergence from a
+    good one (README, "Scan-to-map registration"). A correspondence is accepted within 1 m, so
+    the RMS is below that; every match of the generator's clean world has hundreds of
+    correspondences and a well-posed J^T J; the first scan has no match."""
+    first, *matched = runs["static_0.1"].cycles
+    assert first["fitness_m"] is None and first["correspondences"] == 0
+    assert matched and all(r["registration"] == "converged" for r in matched)
+    fitness = [r["fitness_m"] for r in matched]
+    assert 0 < min(fitness) and max(fitness) < 1.0
+    assert min(r["correspondences"] for r in matched) > 200
+    assert min(r["min_eigenvalue"] for r in matched) > 0

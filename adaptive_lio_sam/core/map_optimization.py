@@ -146,6 +146,10 @@ class CycleResult:
     # the correction registration applied to the initial guess: the prediction's error
     innovation_translation: float = 0.0   # m
     innovation_rotation: float = 0.0      # rad
+    # how well the scan fits the local map: to tell a wrong convergence from a good one
+    fitness: float = math.nan             # m, RMS point-to-line / plane distance
+    correspondences: int = 0
+    min_eigenvalue: float = math.nan      # of the registration's J^T J (degeneracy measure)
 
 
 def cycle_signals(result: CycleResult, previous_cycle_stamp: float | None) -> CycleSignals:
@@ -223,6 +227,7 @@ class MapOptimizer:
         degenerate = False
         iterations = 0
         rebuilt = False
+        fit = (math.nan, 0, math.nan)
         if len(self.keyframes) == 0:
             status, pose = "first_scan", guess
         else:
@@ -233,6 +238,8 @@ class MapOptimizer:
             res = self.registration.register(corner, surf, self._local_map, guess)
             timings["registration"] = (time.perf_counter() - t1) * 1e3
             status, degenerate, iterations = res.status.value, res.degenerate, res.iterations
+            fit = (res.fitness, res.num_correspondences,
+                   float(res.eigenvalues[0]) if len(res.eigenvalues) else math.nan)
             pose = res.pose
             if res.optimized:
                 pose = transform_update(
@@ -260,7 +267,8 @@ class MapOptimizer:
                              degenerate=degenerate, n_corner=len(corner), n_surf=len(surf),
                              iterations=iterations, local_map_rebuilt=rebuilt, timings_ms=timings,
                              innovation_translation=float(np.linalg.norm(correction[:3, 3])),
-                             innovation_rotation=float(np.linalg.norm(so3_log(correction[:3, :3]))))
+                             innovation_rotation=float(np.linalg.norm(so3_log(correction[:3, :3]))),
+                             fitness=fit[0], correspondences=fit[1], min_eigenvalue=fit[2])
         ev = self.divergence.add_cycle(stamp, status, degenerate)
         if ev is not None:
             result.divergence.append(ev)
