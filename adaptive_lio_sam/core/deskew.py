@@ -33,6 +33,8 @@ __all__ = [
     "DeskewInfo",
     "integrate_gyro",
     "deskew_points",
+    "deskew_columns",
+    "Scratch",
     "imu_attitude_at",
     "compute_deskew_info",
     "DESKEW_NONE",
@@ -49,25 +51,48 @@ STAMP_TOLERANCE = 0.01
 _SERIES_MAX_ANGLE = 0.05
 
 
+class Scratch:
+    """Named per-point buffers reused from scan to scan (one scan at a time): a fresh array of a
+    20k-point scan costs as much as its arithmetic, most of it page faults of memory the
+    allocator gave back after the previous scan. ``get`` returns the first ``n`` entries of the
+    named buffer, grown when a scan is larger; a buffer's content is only valid until the next
+    ``get`` of the same name."""
+
+    def __init__(self) -> None:
+        self._buffers: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, n: int, dtype: type = np.float64) -> np.ndarray:
+        buf = self._buffers.get(name)
+        if buf is None or buf.shape[0] < n or buf.dtype != dtype:
+            buf = np.empty(n + n // 4, dtype)   # room for slightly larger scans
+            self._buffers[name] = buf
+        return buf[:n]
+
+
 def _rotate_by_rotvec(wx: np.ndarray, wy: np.ndarray, wz: np.ndarray, px: np.ndarray,
-                     py: np.ndarray, pz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      py: np.ndarray, pz: np.ndarray, ws: Scratch | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``exp(w) @ p`` point by point, Rodrigues on coordinate columns (no (N, 3, 3) matrices,
     no generic cross products: this is the per-scan hot path). ``p + a (w x p) + b (w x (w x
-    p))``, evaluated in place into a few buffers (each temporary of a 20k-point scan costs as
-    much as the arithmetic); ``wx``, ``wy``, ``wz`` are overwritten only if they are not used."""
-    tmp = wy * wy
-    theta2 = wx * wx
+    p))``, evaluated in place into the buffers of ``ws`` (names ``rv_*``; the results are
+    ``rv_qx``, ``rv_qy``, ``rv_qz``, valid until the next call); the inputs are not changed."""
+    ws = ws or Scratch()
+    n = wx.shape[0]
+    tmp = ws.get("rv_tmp", n)
+    theta2 = ws.get("rv_theta2", n)
+    np.multiply(wy, wy, out=tmp)
+    np.multiply(wx, wx, out=theta2)
     theta2 += tmp
     np.multiply(wz, wz, out=tmp)
     theta2 += tmp
     if theta2.size and theta2.max() < _SERIES_MAX_ANGLE ** 2:
         # sin(t)/t and (1-cos(t))/t^2 to t^4: the next terms are below 1e-12 for t < 0.05 rad,
         # which covers 10 rad/s between two 200 Hz IMU samples; no trigonometry per point
-        a = theta2 / 120.0
+        a = np.divide(theta2, 120.0, out=ws.get("rv_a", n))
         np.subtract(1.0 / 6.0, a, out=a)
         a *= theta2
         np.subtract(1.0, a, out=a)
-        b = theta2 / 720.0
+        b = np.divide(theta2, 720.0, out=ws.get("rv_b", n))
         np.subtract(1.0 / 24.0, b, out=b)
         b *= theta2
         np.subtract(0.5, b, out=b)
@@ -77,29 +102,31 @@ def _rotate_by_rotvec(wx: np.ndarray, wy: np.ndarray, wz: np.ndarray, px: np.nda
         a = np.where(small, 1.0 - theta2 / 6.0, np.sin(theta) / theta)
         b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(theta)) / (theta * theta))
     # c = w x p
-    cx = wy * pz
+    cx = np.multiply(wy, pz, out=ws.get("rv_cx", n))
     np.multiply(wz, py, out=tmp)
     cx -= tmp
-    cy = wz * px
+    cy = np.multiply(wz, px, out=ws.get("rv_cy", n))
     np.multiply(wx, pz, out=tmp)
     cy -= tmp
-    cz = wx * py
+    cz = np.multiply(wx, py, out=ws.get("rv_cz", n))
     np.multiply(wy, px, out=tmp)
     cz -= tmp
+    d = ws.get("rv_d", n)
 
     def row(p: np.ndarray, c: np.ndarray, u1: np.ndarray, v1: np.ndarray, u2: np.ndarray,
-            v2: np.ndarray) -> np.ndarray:
+            v2: np.ndarray, name: str) -> np.ndarray:
         # p + a * c + b * (u1 * v1 - u2 * v2), in that order of operations
-        out = a * c
+        out = np.multiply(a, c, out=ws.get(name, n))
         np.add(p, out, out=out)
-        d = u1 * v1
+        np.multiply(u1, v1, out=d)
         np.multiply(u2, v2, out=tmp)
-        d -= tmp
-        d *= b
+        np.subtract(d, tmp, out=d)
+        np.multiply(d, b, out=d)
         out += d
         return out
 
-    return (row(px, cx, wy, cz, wz, cy), row(py, cy, wz, cx, wx, cz), row(pz, cz, wx, cy, wy, cx))
+    return (row(px, cx, wy, cz, wz, cy, "rv_qx"), row(py, cy, wz, cx, wx, cz, "rv_qy"),
+            row(pz, cz, wx, cy, wy, cx, "rv_qz"))
 
 
 @dataclass
@@ -146,6 +173,12 @@ class SweepMotion:
         cheaper than (N, 3, 3) matrices)."""
         return [np.ascontiguousarray(self.rotations[:, i, j]) for i in range(3) for j in range(3)]
 
+    @cached_property
+    def _rotvec_columns(self) -> list[np.ndarray]:
+        """The segments' rotation vectors, one contiguous column per axis."""
+        w = self._segment_rotvec
+        return [np.ascontiguousarray(w[:, i]) for i in range(3)]
+
     def with_translations(self, translations: np.ndarray) -> SweepMotion:
         """The same rotations with other translations (K, 3), without recomputing what
         depends on the rotations."""
@@ -180,35 +213,69 @@ class SweepMotion:
         np.clip(frac, 0.0, 1.0, out=frac)
         return seg, frac
 
+    def _segments_into(self, t: np.ndarray, ws: Scratch) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_segments` with the fraction evaluated into ``ws`` (the same operations)."""
+        n = t.shape[0]
+        seg = np.searchsorted(self.times, t, side="right")
+        seg -= 1
+        np.clip(seg, 0, self.times.shape[0] - 2, out=seg)
+        frac = np.take(self.times[:-1], seg, out=ws.get("sm_frac", n), mode="clip")
+        np.subtract(t, frac, out=frac)
+        frac /= np.take(self._segment_dt, seg, out=ws.get("sm_tmp", n), mode="clip")
+        np.clip(frac, 0.0, 1.0, out=frac)
+        return seg, frac
+
     def apply(self, xyz: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Points measured at times ``t`` (N,) mapped into the reference frame."""
         xyz = np.asarray(xyz, dtype=float)
         t = np.asarray(t, dtype=float)
-        seg, frac = self._segments(t)
-        w = self._segment_rotvec
-        wx, wy, wz = (w[:, i].take(seg) for i in range(3))
+        out = np.empty_like(xyz)
+        columns = self.apply_columns(xyz[:, 0], xyz[:, 1], xyz[:, 2], t, Scratch())
+        for i in range(3):
+            out[:, i] = columns[i]
+        return out
+
+    def apply_columns(self, px: np.ndarray, py: np.ndarray, pz: np.ndarray, t: np.ndarray,
+                      ws: Scratch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`apply` on coordinate columns (N,) float64, evaluated in the buffers of ``ws``:
+        the results are its ``sm_x``, ``sm_y``, ``sm_z`` (valid until the next call)."""
+        n = t.shape[0]
+        seg, frac = self._segments_into(t, ws)
+        wx, wy, wz = (np.take(c, seg, out=ws.get(name, n), mode="clip")
+                      for c, name in zip(self._rotvec_columns, ("sm_wx", "sm_wy", "sm_wz"), strict=True))
         wx *= frac
         wy *= frac
         wz *= frac
-        qx, qy, qz = _rotate_by_rotvec(wx, wy, wz, xyz[:, 0], xyz[:, 1], xyz[:, 2])
+        qx, qy, qz = _rotate_by_rotvec(wx, wy, wz, px, py, pz, ws)
         r = self._rotation_entries
-        out = np.empty_like(xyz)
-        for i in range(3):
-            o = r[3 * i].take(seg)
+        tmp = ws.get("sm_tmp", n)
+        translation = self._translation_columns if self.has_translation else None
+        out = []
+        for i, name in enumerate(("sm_x", "sm_y", "sm_z")):
+            o = np.take(r[3 * i], seg, out=ws.get(name, n), mode="clip")
             o *= qx
-            tmp = r[3 * i + 1].take(seg)
+            np.take(r[3 * i + 1], seg, out=tmp, mode="clip")
             tmp *= qy
             o += tmp
-            np.multiply(r[3 * i + 2].take(seg), qz, out=tmp)
+            np.take(r[3 * i + 2], seg, out=tmp, mode="clip")
+            tmp *= qz
             o += tmp
-            out[:, i] = o
-        if self.has_translation:
-            # tr0 + frac * (tr1 - tr0), added to the rotated points
-            step = np.diff(self.translations, axis=0).take(seg, axis=0)
-            step *= frac[:, None]
-            step += self.translations.take(seg, axis=0)
-            out += step
-        return out
+            if translation is not None:
+                # tr0 + frac * (tr1 - tr0), added to the rotated point
+                step, start = translation[i]
+                np.take(step, seg, out=tmp, mode="clip")
+                tmp *= frac
+                tmp += np.take(start, seg, out=ws.get("sm_start", n), mode="clip")
+                o += tmp
+            out.append(o)
+        return out[0], out[1], out[2]
+
+    @property
+    def _translation_columns(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per axis: the translation step of each segment and its start, contiguous."""
+        tr = self.translations
+        return [(np.ascontiguousarray(tr[1:, i] - tr[:-1, i]), np.ascontiguousarray(tr[:-1, i]))
+                for i in range(3)]
 
     def pose_at(self, t: float) -> np.ndarray:
         """4x4 pose at one time (reference frame)."""
@@ -241,6 +308,15 @@ def deskew_points(xyz: np.ndarray, t_rel: np.ndarray, motion: SweepMotion | None
     if t_rel.shape != (xyz.shape[0],):
         raise ValueError(f"deskew_points: {xyz.shape[0]} points but {t_rel.shape} times")
     return motion.apply(xyz, t_rel)
+
+
+def deskew_columns(px: np.ndarray, py: np.ndarray, pz: np.ndarray, t_rel: np.ndarray,
+                   motion: SweepMotion | None, ws: Scratch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`deskew_points` on coordinate columns (N,) float64, in the buffers of ``ws`` (the
+    inputs themselves when ``motion`` is None)."""
+    if motion is None or px.shape[0] == 0:
+        return px, py, pz
+    return motion.apply_columns(px, py, pz, t_rel, ws)
 
 
 def integrate_gyro(t_imu: np.ndarray, gyr: np.ndarray) -> np.ndarray:

@@ -30,9 +30,10 @@ from .deskew import (
     DESKEW_NONE,
     ImuBuffer,
     PoseBuffer,
+    Scratch,
     SweepMotion,
     compute_deskew_info,
-    deskew_points,
+    deskew_columns,
     gravity_roll_pitch,
 )
 from .geometry import rot_to_rpy
@@ -50,6 +51,7 @@ from .scan_geometry import (
     ElevationRings,
     StampPeriod,
     azimuth_columns,
+    azimuth_columns_xy,
     sequential_columns,
     times_from_azimuth,
 )
@@ -93,8 +95,14 @@ def _first_per_cell(cells: np.ndarray, n_cells: int) -> np.ndarray:
     """Index of the first point (input order) in each occupied cell, in cell order (ring-major):
     LIO-SAM's "first point wins", without sorting."""
     n = cells.shape[0]
+    order = np.arange(n, dtype=np.int64)
     owner = np.full(n_cells, n, np.int64)
-    np.minimum.at(owner, cells, np.arange(n, dtype=np.int64))
+    # one point per cell is the usual case: then any scatter is the answer, and a point that
+    # does not find itself in its cell shows a shared one (the minimum then decides)
+    owner[cells] = order
+    if not np.array_equal(owner.take(cells), order):
+        owner.fill(n)
+        np.minimum.at(owner, cells, order)
     return owner[owner < n]
 
 
@@ -134,6 +142,7 @@ class ImageProjector:
         self.max_range = max_range
         self.sensor = sensor
         self.ring_model = ElevationRings(n_scan, horizon_scan)
+        self._scratch = Scratch()     # per-point buffers of :meth:`project`, reused per scan
 
     def complete(self, scan: RawScan, scan_period: float = 0.1) -> RawScan:
         """Remove non-finite points (counted in ``n_nonfinite``) and fill a missing ring or time
@@ -170,8 +179,8 @@ class ImageProjector:
         xyz, t = scan.xyz, scan.time
         rng = _ranges(xyz)
         in_range = (rng >= self.min_range) & (rng <= self.max_range)
-        stats.n_out_of_range = int((~in_range).sum())
         idx = np.flatnonzero(in_range)
+        stats.n_out_of_range = xyz.shape[0] - idx.shape[0]
         if scan.ring is None:
             ring = np.full(xyz.shape[0], -1, np.int64)
             if idx.shape[0] >= 2 * self.n_scan:
@@ -179,36 +188,46 @@ class ImageProjector:
             stats.ring_source = f"elevation (vertical offset {self.ring_model.vertical_offset:+.2f} m)"
         else:
             ring = scan.ring
-        ring_i = ring[idx]
+        # each filter below is applied only when it removes a point (the usual scan loses none)
+        ring_i = ring.take(idx)
         good_ring = (ring_i >= 0) & (ring_i < self.n_scan)
-        stats.n_bad_ring = int((~good_ring).sum())
+        stats.n_bad_ring = ring_i.shape[0] - int(np.count_nonzero(good_ring))
         stats.max_ring = int(ring_i.max()) if ring_i.size else -1
-        idx, ring_i = idx[good_ring], ring_i[good_ring]
+        if stats.n_bad_ring:
+            idx, ring_i = idx[good_ring], ring_i[good_ring]
         if self.downsample_rate > 1:
             kept = ring_i % self.downsample_rate == 0
-            stats.n_downsampled = int((~kept).sum())
+            stats.n_downsampled = ring_i.shape[0] - int(np.count_nonzero(kept))
             idx, ring_i = idx[kept], ring_i[kept]
         if self.sensor == "livox":
             col = sequential_columns(ring_i)
         else:
-            col = azimuth_columns(xyz.take(idx, axis=0), self.horizon_scan)
+            col = azimuth_columns_xy(xyz[:, 0].take(idx), xyz[:, 1].take(idx), self.horizon_scan)
         good_col = (col >= 0) & (col < self.horizon_scan)
-        stats.n_bad_column = int((~good_col).sum())
-        idx, ring_i, col = idx[good_col], ring_i[good_col], col[good_col]
-        first = _first_per_cell(ring_i * self.horizon_scan + col, self.n_scan * self.horizon_scan)
+        stats.n_bad_column = col.shape[0] - int(np.count_nonzero(good_col))
+        if stats.n_bad_column:
+            idx, ring_i, col = idx[good_col], ring_i[good_col], col[good_col]
+        cells = ring_i * self.horizon_scan
+        cells += col
+        first = _first_per_cell(cells, self.n_scan * self.horizon_scan)
         stats.n_duplicate_cell = idx.shape[0] - first.shape[0]
-        idx, ring_i, col = idx[first], ring_i[first], col[first]
+        idx, ring_i, col = idx.take(first), ring_i.take(first), col.take(first)
+        n = idx.shape[0]
 
-        out = np.zeros(idx.shape[0], dtype=CLOUD_INFO_DTYPE)
-        t_kept = t.take(idx)
-        p = deskew_points(xyz.take(idx, axis=0), t_kept, motion)
-        out["x"], out["y"], out["z"] = p[:, 0], p[:, 1], p[:, 2]
+        # every byte of a point is written below: the fields, and label + padding as one word
+        out = np.empty(n, dtype=CLOUD_INFO_DTYPE)
+        out.view(np.uint32).reshape(n, CLOUD_INFO_DTYPE.itemsize // 4)[:, -1] = 0
+        ws = self._scratch
+        t_kept = np.take(t, idx, out=ws.get("pj_t", n), mode="clip")
+        px, py, pz = (np.take(xyz[:, i], idx, out=ws.get(name, n), mode="clip")
+                      for i, name in enumerate(("pj_x", "pj_y", "pj_z")))
+        out["x"], out["y"], out["z"] = deskew_columns(px, py, pz, t_kept, motion, ws)
         out["intensity"] = scan.intensity.take(idx)
         out["ring"] = ring_i
         out["column"] = col
-        out["range"] = rng.take(idx)
+        out["range"] = np.take(rng, idx, out=px, mode="clip")
         out["time"] = t_kept
-        stats.n_points = int(idx.shape[0])
+        stats.n_points = n
         return out, stats
 
 

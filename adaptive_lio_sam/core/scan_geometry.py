@@ -19,6 +19,7 @@ __all__ = [
     "ElevationRings",
     "times_from_azimuth",
     "azimuth_columns",
+    "azimuth_columns_xy",
     "sequential_columns",
 ]
 
@@ -213,16 +214,21 @@ def _round_half_away(v: np.ndarray) -> np.ndarray:
 def azimuth_columns(xyz: np.ndarray, horizon_scan: int) -> np.ndarray:
     """LIO-SAM's column of each point for spinning lidars (Velodyne, Ouster): column 0 at the
     back, increasing clockwise seen from above."""
+    return azimuth_columns_xy(xyz[:, 0], xyz[:, 1], horizon_scan)
+
+
+def azimuth_columns_xy(x: np.ndarray, y: np.ndarray, horizon_scan: int) -> np.ndarray:
+    """:func:`azimuth_columns` from the x and y columns (N,)."""
     # in place (a scan's worth of temporaries costs as much as the arithmetic): the same as
     # -_round_half_away((degrees(arctan2(x, y)) - 90) / (360 / horizon_scan)) + horizon_scan // 2
-    v = np.arctan2(xyz[:, 0], xyz[:, 1])
+    v = np.arctan2(x, y)
     np.degrees(v, out=v)
     v -= 90.0
     v /= 360.0 / horizon_scan
     col = np.abs(v)
     col += 0.5
     np.floor(col, out=col)
-    col *= np.sign(v)
+    col *= np.sign(v, out=v)
     np.negative(col, out=col)
     col += horizon_scan // 2
     col[col >= horizon_scan] -= horizon_scan

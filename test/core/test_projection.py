@@ -135,6 +135,34 @@ def test_sequential_columns_count_points_per_ring_in_arrival_order():
     assert sequential_columns(np.array([2, 0, 2, 2, 0, 1])).tolist() == [0, 0, 1, 2, 1, 0]
 
 
+def test_first_point_per_cell_is_the_first_in_input_order_with_or_without_shared_cells():
+    """The scatter-and-check shortcut gives what "the smallest index per cell" gives: with one
+    point per cell (the usual scan) and with many points sharing cells."""
+    from adaptive_lio_sam.core.projection import _first_per_cell
+
+    gen = np.random.default_rng(3)
+    for cells in (gen.permutation(5000)[:3000], gen.integers(0, 500, 3000), np.zeros(0, np.int64)):
+        want = np.full(5000, cells.shape[0], np.int64)
+        np.minimum.at(want, cells, np.arange(cells.shape[0]))
+        assert _first_per_cell(cells, 5000).tolist() == want[want < cells.shape[0]].tolist()
+
+
+def test_a_projector_reusing_its_buffers_gives_the_bytes_of_a_fresh_one():
+    """The per-point buffers live from scan to scan: a larger, then a smaller, then a deskewed
+    scan through one projector are byte for byte what fresh projectors give (padding zero)."""
+    from adaptive_lio_sam.core.deskew import SweepMotion
+
+    motion = SweepMotion.from_twist(np.array([0.1, -0.2, 1.5]), np.array([2.0, 0.1, 0.0]), 0.0, 0.1)
+    used = ImageProjector(16, 1800)
+    for n_cols, m in ((1800, None), (900, None), (1200, motion), (1800, motion)):
+        scan = scan_from_points(spinning_scan(n_cols=n_cols, dist=7.0 + n_cols / 900), STAMP_NS)
+        fresh_scan = scan_from_points(spinning_scan(n_cols=n_cols, dist=7.0 + n_cols / 900), STAMP_NS)
+        out, _ = used.project(scan, m)
+        want, _ = ImageProjector(16, 1800).project(fresh_scan, m)
+        assert out.view(np.uint8).tobytes() == want.view(np.uint8).tobytes()
+        assert not out.view(np.uint8).reshape(-1, 32)[:, 29:].any()
+
+
 def test_range_image_keeps_lio_sams_rules_and_counts_every_loss():
     pts = spinning_scan(n_cols=1800)
     n = pts.size
