@@ -460,22 +460,40 @@ class PoseBuffer(_TimeSeries):
         pose = np.asarray(pose, dtype=float)
         return self._append(float(t), np.concatenate([pose[:3, 3], rot_to_quat(pose[:3, :3])]))
 
-    def pose_at(self, t: float) -> np.ndarray | None:
-        """Pose interpolated at ``t`` (linear position, slerped rotation); None when no samples
-        bracket ``t`` (or none lies within ``STAMP_TOLERANCE`` of it at the buffer's ends)."""
+    def _around(self, t: float) -> tuple[np.ndarray, np.ndarray | None, float] | None:
+        """The samples that give the pose at ``t``: the two around it and the fraction between
+        them, or one sample (and None) within ``STAMP_TOLERANCE`` at the buffer's ends; None
+        when there are none."""
         ts, v = self.window(t, t)
         if ts.shape[0] == 0:
             return None
         if ts.shape[0] >= 2 and ts[0] <= t <= ts[-1]:
             i = min(max(int(np.searchsorted(ts, t, side="right")), 1), ts.shape[0] - 1)
-            s = (t - ts[i - 1]) / (ts[i] - ts[i - 1])
-            pos = v[i - 1, :3] + s * (v[i, :3] - v[i - 1, :3])
-            q = quat_slerp(v[i - 1, 3:], v[i, 3:], np.array(s))
-            return make_pose(quat_to_rot(q), pos)
+            return v[i - 1], v[i], (t - ts[i - 1]) / (ts[i] - ts[i - 1])
         j = int(np.argmin(np.abs(ts - t)))
         if abs(ts[j] - t) > STAMP_TOLERANCE:
             return None
-        return make_pose(quat_to_rot(v[j, 3:]), v[j, :3])
+        return v[j], None, 0.0
+
+    def pose_at(self, t: float) -> np.ndarray | None:
+        """Pose interpolated at ``t`` (linear position, slerped rotation); None when no samples
+        bracket ``t`` (or none lies within ``STAMP_TOLERANCE`` of it at the buffer's ends)."""
+        around = self._around(t)
+        if around is None:
+            return None
+        v0, v1, s = around
+        if v1 is None:
+            return make_pose(quat_to_rot(v0[3:]), v0[:3])
+        pos = v0[:3] + s * (v1[:3] - v0[:3])
+        return make_pose(quat_to_rot(quat_slerp(v0[3:], v1[3:], np.array(s))), pos)
+
+    def position_at(self, t: float) -> np.ndarray | None:
+        """The position of :meth:`pose_at` alone (the same numbers, without the rotation)."""
+        around = self._around(t)
+        if around is None:
+            return None
+        v0, v1, s = around
+        return v0[:3].copy() if v1 is None else v0[:3] + s * (v1[:3] - v0[:3])
 
 
 # --------------------------------------------------------------------------------------------
@@ -527,10 +545,10 @@ def compute_deskew_info(imu: ImuBuffer, odom: PoseBuffer | None, stamp: float,
     motion = SweepMotion(t_imu - stamp, rot).rebased(0.0)
     info.mode = DESKEW_ROTATION
     if odom is not None and len(odom):
-        start, end = odom.pose_at(a), odom.pose_at(b)
+        start, end = odom.position_at(a), odom.position_at(b)
         if start is not None and end is not None and info.initial_guess is not None and b > a:
             # velocity over the sweep in the reference frame; translation linear in time
-            velocity = info.initial_guess[:3, :3].T @ (end[:3, 3] - start[:3, 3]) / (b - a)
+            velocity = info.initial_guess[:3, :3].T @ (end - start) / (b - a)
             motion = motion.with_translations(motion.translations + motion.times[:, None] * velocity)
             info.mode = DESKEW_ROTATION_TRANSLATION
     info.motion = motion

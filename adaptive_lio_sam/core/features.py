@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cloud_info import CLOUD_INFO_DTYPE, LABEL_EDGE, LABEL_NONE, LABEL_SURFACE, CloudInfo
+from .scan_geometry import point_ranges
 from .voxel import voxel_downsample
 
 __all__ = [
@@ -183,7 +184,7 @@ class FeatureExtractor:
         surf = self._downsample_per_ring(pts, np.flatnonzero(surface), ring)
         # field by field: the input may be a view with the same fields but another layout
         # (a received message), and concatenating structured arrays would repack them
-        feature_points = np.empty(edge_index.shape[0] + surf.shape[0], CLOUD_INFO_DTYPE)
+        feature_points = _empty_points(edge_index.shape[0] + surf.shape[0])
         for name in CLOUD_INFO_DTYPE.names:
             feature_points[name][:edge_index.shape[0]] = pts[name][edge_index]
             feature_points[name][edge_index.shape[0]:] = surf[name]
@@ -238,10 +239,10 @@ class FeatureExtractor:
         sel_ring = ring[index]
         xyz = np.empty((index.shape[0], 3))
         for i, name in enumerate(("x", "y", "z")):
-            xyz[:, i] = pts[name][index]
+            xyz[:, i] = pts[name].take(index)
         values = np.empty((index.shape[0], 4))
         for i, name in enumerate(("intensity", "time", "column")):
-            values[:, i] = pts[name][index]
+            values[:, i] = pts[name].take(index)
         values[:, 3] = sel_ring
         leaf = self.surf_leaf_size
         if leaf <= 0:
@@ -261,14 +262,22 @@ class FeatureExtractor:
                 c = np.concatenate([p[0] for p in parts])
                 v = np.concatenate([p[1] for p in parts])
         # voxels come out sorted by key, x first: the ring shift makes them ring-ordered
-        out = np.zeros(c.shape[0], CLOUD_INFO_DTYPE)
+        out = _empty_points(c.shape[0])
         out["x"], out["y"], out["z"] = c[:, 0], c[:, 1], c[:, 2]
         out["intensity"], out["time"] = v[:, 0], v[:, 1]
         out["column"] = np.rint(v[:, 2])
         out["ring"] = np.rint(v[:, 3])
-        out["range"] = np.linalg.norm(c, axis=1)
+        out["range"] = point_ranges(c)     # np.linalg.norm(c, axis=1), bit for bit
         out["label"] = LABEL_SURFACE
         return out
+
+
+def _empty_points(n: int) -> np.ndarray:
+    """A CLOUD_INFO_DTYPE array whose fields are all written by the caller: only the word of
+    label + padding is zeroed (so that the serialized bytes never carry stale memory)."""
+    out = np.empty(n, CLOUD_INFO_DTYPE)
+    out.view(np.uint32).reshape(n, CLOUD_INFO_DTYPE.itemsize // 4)[:, -1] = 0
+    return out
 
 
 def get_feature_extractor(params) -> FeatureExtractor:

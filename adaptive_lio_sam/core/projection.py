@@ -52,6 +52,7 @@ from .scan_geometry import (
     StampPeriod,
     azimuth_columns,
     azimuth_columns_xy,
+    point_ranges,
     sequential_columns,
     times_from_azimuth,
 )
@@ -231,14 +232,8 @@ class ImageProjector:
         return out, stats
 
 
-def _ranges(xyz: np.ndarray) -> np.ndarray:
-    """``np.linalg.norm(xyz, axis=1)`` of (N, 3) points, bit for bit (the same sum in the same
-    order), in a fifth of its time (no reduction machinery over rows of three)."""
-    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-    out = x * x
-    out += y * y
-    out += z * z
-    return np.sqrt(out, out=out)
+# the projector's ranges (np.linalg.norm's, bit for bit)
+_ranges = point_ranges
 
 
 def get_image_projector(params) -> ImageProjector:
