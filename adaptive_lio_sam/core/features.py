@@ -69,10 +69,16 @@ def curvature(rng: np.ndarray, position: np.ndarray, length: np.ndarray) -> tupl
     out = np.zeros(n)
     idx = np.flatnonzero(valid)
     if idx.size:
-        csum = np.concatenate([[0.0], np.cumsum(rng)])
-        window = csum[idx + NEIGHBOURS + 1] - csum[idx - NEIGHBOURS]
-        diff = window - (2 * NEIGHBOURS + 1) * rng[idx]
-        out[idx] = diff * diff
+        csum = np.empty(n + 1)      # [0, cumsum(rng)]
+        csum[0] = 0.0
+        np.cumsum(rng, out=csum[1:])
+        window = csum.take(idx + (NEIGHBOURS + 1))
+        window -= csum.take(idx - NEIGHBOURS)
+        diff = rng.take(idx)
+        diff *= 2 * NEIGHBOURS + 1
+        np.subtract(window, diff, out=diff)
+        diff *= diff
+        out[idx] = diff
     return out, valid
 
 
@@ -98,8 +104,14 @@ def unreliable_mask(rng: np.ndarray, column: np.ndarray, ring: np.ndarray) -> np
     # beam parallel to the surface: both neighbours (same ring) differ by > 2 % of the range
     inner = np.zeros(n, bool)
     inner[1:-1] = same[:-1] & same[1:]
-    left = np.abs(np.r_[0.0, rng[:-1]] - rng)
-    right = np.abs(np.r_[rng[1:], 0.0] - rng)
+    left = np.empty(n)      # |previous range - range|, the previous of the first being 0
+    left[0] = 0.0 - rng[0]
+    np.subtract(rng[:-1], rng[1:], out=left[1:])
+    np.abs(left, out=left)
+    right = np.empty(n)     # |next range - range|, the next of the last being 0
+    right[-1] = 0.0 - rng[-1]
+    np.subtract(rng[1:], rng[:-1], out=right[:-1])
+    np.abs(right, out=right)
     mask |= inner & (left > PARALLEL_BEAM_RATIO * rng) & (right > PARALLEL_BEAM_RATIO * rng)
     return mask
 
@@ -236,13 +248,14 @@ class FeatureExtractor:
         grid and separates the rings."""
         if index.size == 0:
             return np.zeros(0, CLOUD_INFO_DTYPE)
-        sel_ring = ring[index]
+        sel_ring = ring.take(index)
+        sel = pts.take(index)       # the selected points' records in one gather
         xyz = np.empty((index.shape[0], 3))
         for i, name in enumerate(("x", "y", "z")):
-            xyz[:, i] = pts[name].take(index)
+            xyz[:, i] = sel[name]
         values = np.empty((index.shape[0], 4))
         for i, name in enumerate(("intensity", "time", "column")):
-            values[:, i] = pts[name].take(index)
+            values[:, i] = sel[name]
         values[:, 3] = sel_ring
         leaf = self.surf_leaf_size
         if leaf <= 0:

@@ -77,9 +77,12 @@ def relative_point_times(values: np.ndarray, stamp: float) -> tuple[np.ndarray, 
     integer = v.dtype.kind in "iu"
     x = v.astype(np.float64)
     finite = np.isfinite(x)
-    if not finite.any():
-        raise CloudFormatError("every per-point time is NaN or inf")
-    lo, hi = float(x[finite].min()), float(x[finite].max())
+    if not finite.all():
+        if not finite.any():
+            raise CloudFormatError("every per-point time is NaN or inf")
+        lo, hi = float(x[finite].min()), float(x[finite].max())
+    else:   # the usual cloud: no copy of the finite times
+        lo, hi = float(x.min()), float(x.max())
     # integers: Ouster/Livox offsets in ns, or absolute ns; floats: Velodyne's relative s,
     # Hesai/Robosense absolute s, livox_ros_driver2's absolute ns in a double
     readings = ([(1e-9, 0.0, "relative ns"), (1e-9, stamp, "absolute ns"),
@@ -90,7 +93,9 @@ def relative_point_times(values: np.ndarray, stamp: float) -> tuple[np.ndarray, 
         if b - a <= MAX_SWEEP and -MAX_SWEEP <= a and b <= MAX_SWEEP:
             if b - a <= 0.0:
                 raise CloudFormatError(f"every per-point time is the same ({kind} {a:+.6f} s)")
-            return x * scale - offset, kind
+            x *= scale      # in place on the float64 copy: x * scale - offset
+            x -= offset
+            return x, kind
     raise CloudFormatError(
         f"per-point times from {lo:.9g} to {hi:.9g} fit no known unit around the stamp "
         f"{stamp:.6f} s (tried s and ns, relative and absolute)")
