@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cloud_info import CLOUD_INFO_DTYPE, LABEL_EDGE, LABEL_NONE, LABEL_SURFACE, CloudInfo
+from .scan_geometry import point_ranges
 from .voxel import voxel_downsample
 
 __all__ = [
@@ -68,10 +69,16 @@ def curvature(rng: np.ndarray, position: np.ndarray, length: np.ndarray) -> tupl
     out = np.zeros(n)
     idx = np.flatnonzero(valid)
     if idx.size:
-        csum = np.concatenate([[0.0], np.cumsum(rng)])
-        window = csum[idx + NEIGHBOURS + 1] - csum[idx - NEIGHBOURS]
-        diff = window - (2 * NEIGHBOURS + 1) * rng[idx]
-        out[idx] = diff * diff
+        csum = np.empty(n + 1)      # [0, cumsum(rng)]
+        csum[0] = 0.0
+        np.cumsum(rng, out=csum[1:])
+        window = csum.take(idx + (NEIGHBOURS + 1))
+        window -= csum.take(idx - NEIGHBOURS)
+        diff = rng.take(idx)
+        diff *= 2 * NEIGHBOURS + 1
+        np.subtract(window, diff, out=diff)
+        diff *= diff
+        out[idx] = diff
     return out, valid
 
 
@@ -97,8 +104,14 @@ def unreliable_mask(rng: np.ndarray, column: np.ndarray, ring: np.ndarray) -> np
     # beam parallel to the surface: both neighbours (same ring) differ by > 2 % of the range
     inner = np.zeros(n, bool)
     inner[1:-1] = same[:-1] & same[1:]
-    left = np.abs(np.r_[0.0, rng[:-1]] - rng)
-    right = np.abs(np.r_[rng[1:], 0.0] - rng)
+    left = np.empty(n)      # |previous range - range|, the previous of the first being 0
+    left[0] = 0.0 - rng[0]
+    np.subtract(rng[:-1], rng[1:], out=left[1:])
+    np.abs(left, out=left)
+    right = np.empty(n)     # |next range - range|, the next of the last being 0
+    right[-1] = 0.0 - rng[-1]
+    np.subtract(rng[1:], rng[:-1], out=right[:-1])
+    np.abs(right, out=right)
     mask |= inner & (left > PARALLEL_BEAM_RATIO * rng) & (right > PARALLEL_BEAM_RATIO * rng)
     return mask
 
@@ -183,7 +196,7 @@ class FeatureExtractor:
         surf = self._downsample_per_ring(pts, np.flatnonzero(surface), ring)
         # field by field: the input may be a view with the same fields but another layout
         # (a received message), and concatenating structured arrays would repack them
-        feature_points = np.empty(edge_index.shape[0] + surf.shape[0], CLOUD_INFO_DTYPE)
+        feature_points = _empty_points(edge_index.shape[0] + surf.shape[0])
         for name in CLOUD_INFO_DTYPE.names:
             feature_points[name][:edge_index.shape[0]] = pts[name][edge_index]
             feature_points[name][edge_index.shape[0]:] = surf[name]
@@ -235,13 +248,14 @@ class FeatureExtractor:
         grid and separates the rings."""
         if index.size == 0:
             return np.zeros(0, CLOUD_INFO_DTYPE)
-        sel_ring = ring[index]
+        sel_ring = ring.take(index)
+        sel = pts.take(index)       # the selected points' records in one gather
         xyz = np.empty((index.shape[0], 3))
         for i, name in enumerate(("x", "y", "z")):
-            xyz[:, i] = pts[name][index]
+            xyz[:, i] = sel[name]
         values = np.empty((index.shape[0], 4))
         for i, name in enumerate(("intensity", "time", "column")):
-            values[:, i] = pts[name][index]
+            values[:, i] = sel[name]
         values[:, 3] = sel_ring
         leaf = self.surf_leaf_size
         if leaf <= 0:
@@ -261,14 +275,22 @@ class FeatureExtractor:
                 c = np.concatenate([p[0] for p in parts])
                 v = np.concatenate([p[1] for p in parts])
         # voxels come out sorted by key, x first: the ring shift makes them ring-ordered
-        out = np.zeros(c.shape[0], CLOUD_INFO_DTYPE)
+        out = _empty_points(c.shape[0])
         out["x"], out["y"], out["z"] = c[:, 0], c[:, 1], c[:, 2]
         out["intensity"], out["time"] = v[:, 0], v[:, 1]
         out["column"] = np.rint(v[:, 2])
         out["ring"] = np.rint(v[:, 3])
-        out["range"] = np.linalg.norm(c, axis=1)
+        out["range"] = point_ranges(c)     # np.linalg.norm(c, axis=1), bit for bit
         out["label"] = LABEL_SURFACE
         return out
+
+
+def _empty_points(n: int) -> np.ndarray:
+    """A CLOUD_INFO_DTYPE array whose fields are all written by the caller: only the word of
+    label + padding is zeroed (so that the serialized bytes never carry stale memory)."""
+    out = np.empty(n, CLOUD_INFO_DTYPE)
+    out.view(np.uint32).reshape(n, CLOUD_INFO_DTYPE.itemsize // 4)[:, -1] = 0
+    return out
 
 
 def get_feature_extractor(params) -> FeatureExtractor:

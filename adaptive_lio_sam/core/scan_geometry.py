@@ -19,6 +19,8 @@ __all__ = [
     "ElevationRings",
     "times_from_azimuth",
     "azimuth_columns",
+    "azimuth_columns_xy",
+    "point_ranges",
     "sequential_columns",
 ]
 
@@ -213,20 +215,35 @@ def _round_half_away(v: np.ndarray) -> np.ndarray:
 def azimuth_columns(xyz: np.ndarray, horizon_scan: int) -> np.ndarray:
     """LIO-SAM's column of each point for spinning lidars (Velodyne, Ouster): column 0 at the
     back, increasing clockwise seen from above."""
+    return azimuth_columns_xy(xyz[:, 0], xyz[:, 1], horizon_scan)
+
+
+def azimuth_columns_xy(x: np.ndarray, y: np.ndarray, horizon_scan: int) -> np.ndarray:
+    """:func:`azimuth_columns` from the x and y columns (N,)."""
     # in place (a scan's worth of temporaries costs as much as the arithmetic): the same as
     # -_round_half_away((degrees(arctan2(x, y)) - 90) / (360 / horizon_scan)) + horizon_scan // 2
-    v = np.arctan2(xyz[:, 0], xyz[:, 1])
+    v = np.arctan2(x, y)
     np.degrees(v, out=v)
     v -= 90.0
     v /= 360.0 / horizon_scan
     col = np.abs(v)
     col += 0.5
     np.floor(col, out=col)
-    col *= np.sign(v)
+    col *= np.sign(v, out=v)
     np.negative(col, out=col)
     col += horizon_scan // 2
     col[col >= horizon_scan] -= horizon_scan
     return col.astype(np.int64)
+
+
+def point_ranges(xyz: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(xyz, axis=1)`` of (N, 3) points, bit for bit (the same sum in the same
+    order), in a fifth of its time (no reduction machinery over rows of three)."""
+    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    out = x * x
+    out += y * y
+    out += z * z
+    return np.sqrt(out, out=out)
 
 
 def sequential_columns(ring: np.ndarray) -> np.ndarray:
