@@ -291,6 +291,8 @@ class Params:
     surroundingKeyframeRecentSeconds: float = _p(10.0, "s, every keyframe this much older than the "
                                                  "newest joins the local map unthinned (LIO-SAM: "
                                                  "10 s, fixed); 0 = only the thinned ones")
+    surroundingKeyframeMaxCount: int = _p(60, "most keyframes in the local map: the recent ones, then "
+                                          "the nearest (0 = no cap, as LIO-SAM)")
 
     # Loop closure
     loopClosureEnableFlag: bool = _p(True, "detect loops and add loop factors")
@@ -419,7 +421,7 @@ def _validation_errors(p: Params) -> Iterable[str]:
     if p.saveMapResolution < 0:
         yield f"saveMapResolution = {p.saveMapResolution}: must be >= 0 (0 keeps every point)"
     for name in ("edgeFeatureMinValidNum", "surfFeatureMinValidNum", "surroundingKeyframeSize",
-                 "historyKeyframeSearchNum"):
+                 "historyKeyframeSearchNum", "surroundingKeyframeMaxCount"):
         if getattr(p, name) < 0:
             yield f"{name} = {getattr(p, name)}: must be >= 0"
     yield from _policy_errors(p.interval_policy)

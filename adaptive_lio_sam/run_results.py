@@ -51,6 +51,8 @@ def mapping_cycle_row(stamp: float, res: CycleResult, wall_ms: float, cpu_s: flo
         "x": float(res.pose[0, 3]), "y": float(res.pose[1, 3]), "z": float(res.pose[2, 3]),
         "innovation_m": round(res.innovation_translation, 5),
         "innovation_rad": round(res.innovation_rotation, 6),
+        "map_keyframes": res.local_map_keyframes, "map_corner": res.local_map_points[0],
+        "map_surf": res.local_map_points[1],
     }
     if res.covariance_ros is not None:
         from .core.interval_policy import pose_covariance_traces

@@ -88,6 +88,11 @@
     # the local map: on park-rig bags 0 cut static 0.1 s ATE by 41 % (README, "Why mapping
     # every scan was the least accurate"); on urban stress bags it was neutral
     surroundingKeyframeRecentSeconds: 10.0
+    # most keyframes in the local map (0 = no cap, as LIO-SAM): the recent ones first, then the
+    # nearest. One pass of a route needs about 2 x radius / density + the recent window (park
+    # soak, minutes 1-9: at most 57); where the route comes back past itself both passes are
+    # within the radius (up to 86) and the cycle's cost rose with them (README, "The 10-minute soak")
+    surroundingKeyframeMaxCount: 60
 
     # Loop closure
     loopClosureEnableFlag: true

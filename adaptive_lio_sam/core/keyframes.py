@@ -20,7 +20,8 @@ from pykdtree.kdtree import KDTree
 from .geometry import pose_inverse, rot_to_rpy, transform_points
 from .voxel import voxel_downsample
 
-__all__ = ["KeyframeStore", "keyframe_needed", "merge_clouds", "surrounding_keyframes"]
+__all__ = ["KeyframeStore", "clouds_of_snapshot", "keyframe_needed", "merge_clouds",
+           "surrounding_keyframes"]
 
 
 def keyframe_needed(last_keyframe_pose: np.ndarray | None, pose: np.ndarray, *,
@@ -135,6 +136,35 @@ class KeyframeStore:
         may merge while this store goes on changing (the arrays are never modified)."""
         return [self.map_clouds(int(i)) for i in indices]
 
+    def snapshot(self, indices: np.ndarray) -> list[tuple]:
+        """What :meth:`gather` returns, with the transforms left to do: per keyframe its cached
+        map-frame clouds, or its stored clouds and pose, for :func:`clouds_of_snapshot` in
+        another thread (after a correction, the ~0.1 ms per keyframe of every selected
+        keyframe no longer lands in the mapping cycle)."""
+        out = []
+        for i in indices:
+            i = int(i)
+            hit = self._map_cache.pop(i, None)
+            if hit is not None:
+                self._map_cache[i] = hit
+                out.append((i, hit, None, None))
+            else:
+                c = self._clouds[i]
+                out.append((i, None, self._poses[i].copy(), (c.corner, c.surf)))
+        return out
+
+    def fill_cache(self, snapshot: list[tuple], parts: list[tuple[np.ndarray, np.ndarray]],
+                   version: int) -> None:
+        """Cache the map-frame clouds ``clouds_of_snapshot`` made from ``snapshot``, when the
+        poses are still those of ``version`` (the store's version when it was taken)."""
+        if version != self.version:
+            return
+        for (i, hit, _, _), part in zip(snapshot, parts, strict=True):
+            if hit is None and i not in self._map_cache:
+                while len(self._map_cache) >= self._cache_limit:
+                    del self._map_cache[next(iter(self._map_cache))]
+                self._map_cache[i] = part
+
     def cloud_bytes(self) -> int:
         """Bytes of the stored (lidar-frame) keyframe clouds."""
         return sum(c.corner.nbytes + c.surf.nbytes for c in self._clouds)
@@ -142,6 +172,19 @@ class KeyframeStore:
     def cache_bytes(self) -> int:
         """Bytes of the cached map-frame copies (at most ``cache_limit`` keyframes)."""
         return sum(a.nbytes + b.nbytes for a, b in self._map_cache.values())
+
+
+def clouds_of_snapshot(snapshot: list[tuple]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The map-frame (corner, surface) clouds of a :meth:`KeyframeStore.snapshot`, computed as
+    :meth:`KeyframeStore.map_clouds` does (the same numbers)."""
+    parts = []
+    for _, hit, pose, packed in snapshot:
+        if hit is None:
+            corner, surf = _unpack(packed[0]), _unpack(packed[1])
+            hit = (transform_points(pose, corner).astype(np.float32),
+                   transform_points(pose, surf).astype(np.float32))
+        parts.append(hit)
+    return parts
 
 
 def merge_clouds(parts: list[tuple[np.ndarray, np.ndarray]], corner_leaf: float,
@@ -156,10 +199,15 @@ def merge_clouds(parts: list[tuple[np.ndarray, np.ndarray]], corner_leaf: float,
 
 def surrounding_keyframes(positions: np.ndarray, stamps: np.ndarray, now: float, *,
                           search_radius: float, density: float,
-                          recent_seconds: float = 10.0) -> np.ndarray:
+                          recent_seconds: float = 10.0, max_count: int = 0) -> np.ndarray:
     """LIO-SAM's extractNearby: keyframes within ``search_radius`` of the latest keyframe,
     thinned to one per ``density`` voxel (the keyframe nearest each voxel centroid), plus every
-    keyframe of the last ``recent_seconds`` (the robot may be turning in place)."""
+    keyframe of the last ``recent_seconds`` (the robot may be turning in place).
+
+    ``max_count`` > 0 caps the selection (LIO-SAM has no cap: 0): the recent window first
+    (the newest of it when the window alone is larger), then the thinned keyframes nearest to
+    the latest one. Where a route comes back past itself, the search radius holds both passes
+    and the local map twice the keyframes; the cap keeps the cost of a cycle bounded there."""
     n = positions.shape[0]
     if n == 0:
         return np.zeros(0, dtype=int)
@@ -174,4 +222,20 @@ def surrounding_keyframes(positions: np.ndarray, stamps: np.ndarray, now: float,
         chosen.update(int(near[i]) for i in np.atleast_1d(idx))
     recent = np.flatnonzero(now - np.asarray(stamps) < recent_seconds)
     chosen.update(int(i) for i in recent)
-    return np.array(sorted(chosen), dtype=int)
+    selection = np.array(sorted(chosen), dtype=int)
+    if max_count > 0 and selection.size > max_count:
+        selection = _cap_selection(selection, recent, d, max_count)
+    return selection
+
+
+def _cap_selection(selection: np.ndarray, recent: np.ndarray, distance: np.ndarray,
+                   max_count: int) -> np.ndarray:
+    """At most ``max_count`` of ``selection`` (sorted keyframe indices): the ``recent`` ones
+    (newest first), then the others by ``distance`` to the latest keyframe, nearest first
+    (ties: the newer keyframe)."""
+    newest_first = recent[::-1][:max_count]
+    others = np.setdiff1d(selection, recent)
+    # lexsort: the last key is the primary one; -index prefers the newer keyframe on a tie
+    order = np.lexsort((-others, distance[others]))
+    keep = np.concatenate([newest_first, others[order][:max_count - newest_first.size]])
+    return np.sort(keep).astype(int)

@@ -20,7 +20,13 @@ from .divergence import DivergenceEvent, DivergenceMonitor
 from .geometry import pose_from_xyzrpy, pose_inverse, se3_exp, se3_log, so3_log
 from .gps import GpsFactorSource, GpsMeasurement, gps_source_from_params
 from .interval_policy import CycleSignals
-from .keyframes import KeyframeStore, keyframe_needed, merge_clouds, surrounding_keyframes
+from .keyframes import (
+    KeyframeStore,
+    clouds_of_snapshot,
+    keyframe_needed,
+    merge_clouds,
+    surrounding_keyframes,
+)
 from .local_map import LocalMap
 from .loop_closure import LoopClosure, LoopConstraint, loop_closure_from_params
 from .pose_graph import PoseGraph, covariance_gtsam_to_ros
@@ -139,6 +145,8 @@ class CycleResult:
     loops: list = field(default_factory=list)  # the LoopConstraints added with this keyframe
     poses_corrected: bool = False
     local_map_rebuilt: bool = False
+    local_map_keyframes: int = 0      # keyframes of the local map registered against
+    local_map_points: tuple[int, int] = (0, 0)   # its (corner, surface) points
     n_corner: int = 0
     n_surf: int = 0
     iterations: int = 0
@@ -165,7 +173,10 @@ class MapOptimizer:
                  keyframe_dist: float, keyframe_angle: float, search_radius: float,
                  keyframe_density: float, recent_keyframe_seconds: float,
                  corner_leaf: float, surf_leaf: float, use_imu_heading: bool,
-                 imu_rpy_weight: float, rotation_tolerance: float, z_tolerance: float) -> None:
+                 imu_rpy_weight: float, rotation_tolerance: float, z_tolerance: float,
+                 max_local_keyframes: int = 0) -> None:
+        """``max_local_keyframes``: cap on the local map's keyframes (0: none, as LIO-SAM; see
+        :func:`surrounding_keyframes`)."""
         self.registration = registration
         self.graph = graph
         self.gps = gps
@@ -176,6 +187,7 @@ class MapOptimizer:
         self.search_radius = search_radius
         self.keyframe_density = keyframe_density
         self.recent_keyframe_seconds = recent_keyframe_seconds
+        self.max_local_keyframes = max_local_keyframes
         self.corner_leaf = corner_leaf
         self.surf_leaf = surf_leaf
         self.imu_rpy_weight = imu_rpy_weight
@@ -185,8 +197,9 @@ class MapOptimizer:
         self._pose: np.ndarray | None = None          # LIO-SAM's transformTobeMapped
         self._incremental: np.ndarray | None = None   # LIO-SAM's increOdomAffine
         self._local_map: LocalMap | None = None
+        self._local_map_size = 0                      # its keyframes
         self._local_map_key: tuple | None = None
-        self._prepared: tuple | None = None           # (selection key, Future[LocalMap])
+        self._prepared: tuple | None = None           # (selection key, snapshot, Future)
         self._builder: ThreadPoolExecutor | None = None
         self._loop_future = None                      # Future[LoopConstraint | None]
         self._loop_worker: ThreadPoolExecutor | None = None
@@ -227,7 +240,7 @@ class MapOptimizer:
             status, pose = "first_scan", guess
         else:
             t1 = time.perf_counter()
-            rebuilt = self._update_local_map()
+            rebuilt = self._update_local_map(timings)
             timings["local_map"] = (time.perf_counter() - t1) * 1e3
             t1 = time.perf_counter()
             res = self.registration.register(corner, surf, self._local_map, guess)
@@ -259,6 +272,8 @@ class MapOptimizer:
                              guess_source=source, registration_status=status,
                              degenerate=degenerate, n_corner=len(corner), n_surf=len(surf),
                              iterations=iterations, local_map_rebuilt=rebuilt, timings_ms=timings,
+                             local_map_keyframes=self._local_map_size,
+                             local_map_points=self._local_map_counts(),
                              innovation_translation=float(np.linalg.norm(correction[:3, 3])),
                              innovation_rotation=float(np.linalg.norm(so3_log(correction[:3, :3]))))
         ev = self.divergence.add_cycle(stamp, status, degenerate)
@@ -287,40 +302,70 @@ class MapOptimizer:
         stamps = self.keyframes.stamps
         idx = surrounding_keyframes(self.keyframes.positions, stamps, float(stamps[-1]),
                                     search_radius=self.search_radius, density=self.keyframe_density,
-                                    recent_seconds=self.recent_keyframe_seconds)
+                                    recent_seconds=self.recent_keyframe_seconds,
+                                    max_count=self.max_local_keyframes)
         return (self.keyframes.version, tuple(idx.tolist())), idx
 
-    def _build_local_map(self, parts: list) -> LocalMap:
-        return LocalMap(*merge_clouds(parts, self.corner_leaf, self.surf_leaf))
+    @staticmethod
+    def _build_local_map(parts: list, corner_leaf: float, surf_leaf: float
+                         ) -> tuple[LocalMap, float]:
+        """The local map of ``parts`` and the CPU ms of the thread that built it."""
+        cpu0 = time.thread_time()
+        local_map = LocalMap(*merge_clouds(parts, corner_leaf, surf_leaf))
+        return local_map, (time.thread_time() - cpu0) * 1e3
 
-    def _update_local_map(self) -> bool:
+    @classmethod
+    def _build_from_snapshot(cls, snapshot: list, corner_leaf: float, surf_leaf: float
+                             ) -> tuple[LocalMap, float, list]:
+        """:meth:`_build_local_map` of a keyframe snapshot (its transforms included), with the
+        map-frame clouds made for the store's cache."""
+        cpu0 = time.thread_time()
+        parts = clouds_of_snapshot(snapshot)
+        local_map, _ = cls._build_local_map(parts, corner_leaf, surf_leaf)
+        return local_map, (time.thread_time() - cpu0) * 1e3, parts
+
+    def _local_map_counts(self) -> tuple[int, int]:
+        if self._local_map is None:
+            return 0, 0
+        return (int(self._local_map.corner_points.shape[0]),
+                int(self._local_map.surface_points.shape[0]))
+
+    def _update_local_map(self, timings: dict[str, float]) -> bool:
         """The local map: kept while the selected keyframes and their poses are unchanged;
         otherwise the one prepared in the background after the last keyframe when it has
-        exactly this selection, else built now."""
+        exactly this selection, else built now. A new map's build CPU (merge and KD-trees, in
+        whichever thread built it) goes to ``timings['map_build']``."""
         key, idx = self._local_map_selection()
         if key == self._local_map_key and self._local_map is not None:
             return False
         prepared, self._prepared = self._prepared, None
         if prepared is not None and prepared[0] == key:
-            self._local_map = prepared[1].result()
+            snapshot, future = prepared[1], prepared[2]
+            self._local_map, timings["map_build"], parts = future.result()
+            self.keyframes.fill_cache(snapshot, parts, key[0])
             self.n_local_maps_prepared += 1
         else:
-            self._local_map = self._build_local_map(self.keyframes.gather(idx))
+            self._local_map, timings["map_build"] = self._build_local_map(
+                self.keyframes.gather(idx), self.corner_leaf, self.surf_leaf)
             self.n_local_maps_built += 1
         self._local_map_key = key
+        self._local_map_size = int(idx.size)
         return True
 
     def _prepare_local_map(self) -> None:
         """Start building the next cycle's local map in a worker thread right after a keyframe:
-        merging and the KD-trees (most of a rebuild) release the GIL, so the build overlaps the
-        time until the next scan. The next cycle uses it only if its own selection is the same,
+        the keyframes' map-frame transforms not cached (all of them after a correction),
+        merging and the KD-trees release the GIL, so the build overlaps the time until the next
+        scan. The next cycle uses it only if its own selection is the same,
         so results do not depend on the thread's timing."""
         key, idx = self._local_map_selection()
         if key == self._local_map_key:
             return
         if self._builder is None:
             self._builder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="local_map")
-        self._prepared = (key, self._builder.submit(self._build_local_map, self.keyframes.gather(idx)))
+        snapshot = self.keyframes.snapshot(idx)
+        self._prepared = (key, snapshot, self._builder.submit(
+            self._build_from_snapshot, snapshot, self.corner_leaf, self.surf_leaf))
 
     def _add_keyframe(self, stamp: float, pose: np.ndarray, corner: np.ndarray, surf: np.ndarray,
                       result: CycleResult) -> None:
@@ -355,7 +400,9 @@ class MapOptimizer:
             result.loops.append(lc)
             correction = True
         self._pending_loops.clear()
+        t0 = time.perf_counter()
         poses = self.graph.optimize(extra_updates=5 if correction else 0)
+        result.timings_ms["isam"] = (time.perf_counter() - t0) * 1e3
         self.keyframes.add(stamp, poses[-1], corner, surf)
         if correction:
             # correctPoses: every keyframe moved; cached map clouds and local maps are stale
@@ -364,7 +411,9 @@ class MapOptimizer:
         self._pose = poses[-1].copy()
         result.keyframe_index = index
         result.covariance_ros = covariance_gtsam_to_ros(self.graph.marginal_covariance(index), self._pose)
+        t0 = time.perf_counter()
         self._prepare_local_map()
+        result.timings_ms["prepare"] = (time.perf_counter() - t0) * 1e3
 
     # ------------------------------------------------------------------ loop closure
     def detect_loop(self) -> None:
@@ -438,4 +487,5 @@ def map_optimizer_from_params(params) -> MapOptimizer:
         imu_rpy_weight=params.imuRPYWeight,
         rotation_tolerance=params.rotation_tollerance,
         z_tolerance=params.z_tollerance,
+        max_local_keyframes=params.surroundingKeyframeMaxCount,
     )

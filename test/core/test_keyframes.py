@@ -1,6 +1,7 @@
 """KeyframeStore's map-frame cache: bounded (least recently used evicted), always equal to the
 stored cloud moved by the current pose, and invalidated by a pose change."""
 import numpy as np
+import pytest
 
 from adaptive_lio_sam.core.geometry import make_pose, so3_exp, transform_points
 from adaptive_lio_sam.core.keyframes import KeyframeStore
@@ -74,3 +75,110 @@ def test_stored_clouds_round_to_the_grid_and_far_clouds_stay_exact():
     assert np.abs(corner - near).max() > 1e-4           # it was rounded: the grid is in use
     np.testing.assert_array_equal(surf, far.astype(np.float32))   # kept as float32
     assert store.cloud_bytes() == 500 * 3 * 2 + 500 * 3 * 4
+
+
+def _lio_sam_selection(positions, stamps, now, radius, density, recent_seconds):
+    """LIO-SAM's extractNearby written out plainly: per density voxel of the positions within
+    the radius, the keyframes nearest the voxel's centroid (several on an exact tie, e.g. two
+    keyframes in one voxel: which one a KD-tree returns is arbitrary); and the recent ones."""
+    from adaptive_lio_sam.core.voxel import voxel_downsample
+
+    near = [i for i in range(len(positions))
+            if np.linalg.norm(positions[i] - positions[-1]) <= radius]
+    per_voxel = []
+    for c in voxel_downsample(positions[near], density):
+        d = {i: np.linalg.norm(positions[i] - c) for i in near}
+        per_voxel.append({i for i in near if d[i] <= min(d.values()) + 1e-9})
+    recent = {i for i in range(len(stamps)) if now - stamps[i] < recent_seconds}
+    return per_voxel, recent
+
+
+def _is_lio_sam_selection(got, per_voxel, recent) -> bool:
+    got = set(got)
+    return (recent <= got and all(got & tied for tied in per_voxel)
+            and got <= recent.union(*per_voxel)
+            and len(got - recent) <= len(per_voxel))
+
+
+def _revisiting_route(n_out: int = 120):
+    """Out along x at 1 m per keyframe and second, then back 1.5 m beside the outward pass:
+    near the end both passes lie within the search radius."""
+    rng = np.random.default_rng(3)
+    out = np.column_stack([np.arange(n_out, dtype=float), np.zeros(n_out), np.zeros(n_out)])
+    back = out[::-1] + [0.0, 1.5, 0.0]
+    positions = np.concatenate([out, back]) + rng.normal(0, 0.05, (2 * n_out, 3))
+    return positions, np.arange(2.0 * n_out)
+
+
+def test_no_cap_is_lio_sam_selection_exactly():
+    from adaptive_lio_sam.core.keyframes import surrounding_keyframes
+
+    positions, stamps = _revisiting_route()
+    for k in (1, 5, 60, 130, 200, 240):
+        p, s = positions[:k], stamps[:k]
+        plain = surrounding_keyframes(p, s, s[-1], search_radius=50.0, density=2.0,
+                                      recent_seconds=10.0)
+        assert _is_lio_sam_selection(plain.tolist(), *_lio_sam_selection(p, s, s[-1], 50.0, 2.0,
+                                                                         10.0)), k
+        for cap in (0, len(plain), 10 ** 6):    # 0 = no cap; caps that do not bind
+            got = surrounding_keyframes(p, s, s[-1], search_radius=50.0, density=2.0,
+                                        recent_seconds=10.0, max_count=cap)
+            assert got.tolist() == plain.tolist(), (k, cap)
+
+
+@pytest.mark.parametrize("cap", [12, 25, 40])
+def test_cap_keeps_the_recent_window_and_the_nearest_keyframes(cap):
+    from adaptive_lio_sam.core.keyframes import surrounding_keyframes
+
+    positions, stamps = _revisiting_route()
+    full = surrounding_keyframes(positions, stamps, stamps[-1], search_radius=50.0, density=2.0,
+                                 recent_seconds=10.0)
+    assert len(full) > 40            # both passes: the cap binds at every value tried
+    got = surrounding_keyframes(positions, stamps, stamps[-1], search_radius=50.0, density=2.0,
+                                recent_seconds=10.0, max_count=cap)
+    assert len(got) == cap
+    assert set(got.tolist()) <= set(full.tolist())
+    recent = set(np.flatnonzero(stamps[-1] - stamps < 10.0).tolist())
+    assert recent <= set(got.tolist())
+    # every keyframe dropped is at least as far from the newest as every older one kept
+    d = np.linalg.norm(positions - positions[-1], axis=1)
+    kept_old = [i for i in got if i not in recent]
+    dropped = sorted(set(full.tolist()) - set(got.tolist()))
+    assert dropped and kept_old
+    assert d[dropped].min() >= d[kept_old].max()
+    # both passes are still in: the nearest keyframes of the outward one lie 1.5 m beside
+    assert any(i < 120 for i in got)
+
+
+def test_cap_smaller_than_the_recent_window_keeps_the_newest():
+    from adaptive_lio_sam.core.keyframes import surrounding_keyframes
+
+    positions, stamps = _revisiting_route()
+    got = surrounding_keyframes(positions, stamps, stamps[-1], search_radius=50.0, density=2.0,
+                                recent_seconds=10.0, max_count=4)
+    assert got.tolist() == [236, 237, 238, 239]
+
+
+def test_snapshot_clouds_are_the_gathered_clouds_and_fill_the_cache():
+    from adaptive_lio_sam.core.keyframes import clouds_of_snapshot
+
+    store = _store(8, limit=16)
+    store.map_clouds(2)                                      # one cached, the others not
+    idx = np.array([0, 2, 5, 7])
+    snap = store.snapshot(idx)
+    parts = clouds_of_snapshot(snap)                         # what a worker thread computes
+    for (c, s), (c0, s0) in zip(parts, store.gather(idx), strict=True):
+        np.testing.assert_array_equal(c, c0)
+        np.testing.assert_array_equal(s, s0)
+    fresh = _store(8, limit=16)
+    snap = fresh.snapshot(idx)
+    fresh.fill_cache(snap, clouds_of_snapshot(snap), fresh.version)
+    assert set(fresh._map_cache) == {0, 2, 5, 7}
+    # poses changed since the snapshot: its clouds are stale and must not be cached
+    stale = _store(8, limit=16)
+    snap = stale.snapshot(idx)
+    moved = stale.poses.copy()
+    moved[:, 0, 3] += 0.5
+    stale.set_poses(moved)
+    stale.fill_cache(snap, clouds_of_snapshot(snap), stale.version - 1)
+    assert not stale._map_cache

@@ -279,3 +279,27 @@ def test_initial_guess_without_imu_odometry_assumes_constant_velocity():
     assert source == "imu_rotation+constant_velocity"
     assert np.allclose(rot_to_rpy(pose[:3, :3].T @ mapped[2][:3, :3])[2], -0.05)
     assert np.allclose(pose[:3, 3], (mapped[2] @ se3_exp(xi))[:3, 3])
+
+
+def test_local_map_cap_bounds_the_map_and_no_cap_changes_nothing():
+    # without the recent window the circle's thinned keyframes exceed 3 after a few metres
+    p = Params()
+    p.loopClosureEnableFlag = False
+    p.surroundingKeyframeRecentSeconds = 0.0
+    p.surroundingKeyframeMaxCount = 3
+    opt, truth, capped = run(p, 6.0)
+    sizes = [r.local_map_keyframes for r in capped]
+    assert max(sizes) == 3 and all(1 <= n <= 3 for n in sizes[1:])
+    est = np.stack([r.pose for r in capped])
+    rel_est = np.einsum("ij,njk->nik", pose_inverse(est[0]), est)
+    rel_true = np.einsum("ij,njk->nik", pose_inverse(truth[0]), truth)
+    assert np.linalg.norm(rel_est[:, :3, 3] - rel_true[:, :3, 3], axis=1).max() < 0.03
+    no_cap = []
+    for cap in (0, 10 ** 6):
+        p.surroundingKeyframeMaxCount = cap
+        no_cap.append(run(p, 6.0)[2])
+    assert max(r.local_map_keyframes for r in no_cap[0]) > 3
+    # a cap that never binds and no cap give the same cycles, bit for bit
+    for a, b in zip(*no_cap, strict=True):
+        np.testing.assert_array_equal(a.pose, b.pose)
+        assert a.local_map_keyframes == b.local_map_keyframes
