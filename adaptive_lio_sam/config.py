@@ -314,6 +314,8 @@ class Params:
                                          "path between the keyframes (overlap)")
     loopClosureMinConstraint: float = _p(0.02, "fraction of the matches whose normals constrain the "
                                          "weakest translation direction (overlap; a corridor: ~0)")
+    loopClosureMinSpacing: float = _p(0.0, "m of travel after a loop factor before the next loop "
+                                      "attempt (0 = every attempt, as LIO-SAM)")
 
     # Visualization
     globalMapVisualizationSearchRadius: float = _p(1000.0, "m, radius of the published global map")
@@ -381,7 +383,8 @@ def _validation_errors(p: Params) -> Iterable[str]:
         yield f"loopClosureFitness = {p.loopClosureFitness!r}: must be one of {', '.join(FITNESS_MODES)}"
     if not 0.0 < p.loopClosureMinOverlap <= 1.0:
         yield f"loopClosureMinOverlap = {p.loopClosureMinOverlap!r}: must be in (0, 1]"
-    for name in ("loopClosureYawSearch", "loopClosureMaxDriftRatio", "loopClosureMinConstraint"):
+    for name in ("loopClosureYawSearch", "loopClosureMaxDriftRatio", "loopClosureMinConstraint",
+                 "loopClosureMinSpacing"):
         if not (getattr(p, name) >= 0 and math.isfinite(getattr(p, name))):
             yield f"{name} = {getattr(p, name)!r}: must be a number >= 0"
     if p.sensorQosReliability not in SENSOR_QOS_RELIABILITIES:

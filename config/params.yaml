@@ -102,6 +102,9 @@
     historyKeyframeSearchTimeDiff: 30.0
     historyKeyframeSearchNum: 25
     historyKeyframeFitnessScore: 0.3
+    # m of travel after a loop factor before the next loop attempt (0 = every attempt, as LIO-SAM).
+    # 5 m on the park soak: 8 loop factors instead of 28 on the revisit, ATE +3.3 % (README)
+    loopClosureMinSpacing: 0.0
 
     # Visualization
     globalMapVisualizationSearchRadius: 1000.0

@@ -174,9 +174,10 @@ class MapOptimizer:
                  keyframe_density: float, recent_keyframe_seconds: float,
                  corner_leaf: float, surf_leaf: float, use_imu_heading: bool,
                  imu_rpy_weight: float, rotation_tolerance: float, z_tolerance: float,
-                 max_local_keyframes: int = 0) -> None:
+                 max_local_keyframes: int = 0, loop_min_spacing: float = 0.0) -> None:
         """``max_local_keyframes``: cap on the local map's keyframes (0: none, as LIO-SAM; see
-        :func:`surrounding_keyframes`)."""
+        :func:`surrounding_keyframes`); ``loop_min_spacing``: m of travel after a loop factor
+        before the next loop attempt (0: every attempt, as LIO-SAM)."""
         self.registration = registration
         self.graph = graph
         self.gps = gps
@@ -188,6 +189,8 @@ class MapOptimizer:
         self.keyframe_density = keyframe_density
         self.recent_keyframe_seconds = recent_keyframe_seconds
         self.max_local_keyframes = max_local_keyframes
+        self.loop_min_spacing = loop_min_spacing
+        self._last_loop_keyframe: int | None = None   # the newer keyframe of the last loop factor
         self.corner_leaf = corner_leaf
         self.surf_leaf = surf_leaf
         self.imu_rpy_weight = imu_rpy_weight
@@ -398,6 +401,7 @@ class MapOptimizer:
                                 np.full(6, max(lc.fitness, 1e-6)))
             result.loop_factors += 1
             result.loops.append(lc)
+            self._last_loop_keyframe = lc.index_from
             correction = True
         self._pending_loops.clear()
         t0 = time.perf_counter()
@@ -421,7 +425,7 @@ class MapOptimizer:
         worker thread: ICP runs while mapping goes on. Its loop, if accepted, is added with the
         next keyframe, which waits for the attempt to finish, so that results do not depend
         on the thread's timing."""
-        if self.loop is None or self._loop_future is not None:
+        if self.loop is None or self._loop_future is not None or self._loop_spaced_out():
             return
         job = self.loop.prepare(self.keyframes)
         if job is None:
@@ -429,6 +433,16 @@ class MapOptimizer:
         if self._loop_worker is None:
             self._loop_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="loop_closure")
         self._loop_future = self._loop_worker.submit(self.loop.run, job)
+
+    def _loop_spaced_out(self) -> bool:
+        """Whether the path since the last loop factor is shorter than ``loop_min_spacing``:
+        along a revisited stretch every keyframe closes a loop with the pass before, each an
+        iSAM2 update over the whole path between them (~30-45 ms at 850 keyframes), and
+        consecutive ones say nearly the same."""
+        if self.loop_min_spacing <= 0 or self._last_loop_keyframe is None:
+            return False
+        pos = self.keyframes.positions[self._last_loop_keyframe:]
+        return float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()) < self.loop_min_spacing
 
     def _collect_loop(self) -> None:
         if self._loop_future is not None:
@@ -488,4 +502,5 @@ def map_optimizer_from_params(params) -> MapOptimizer:
         rotation_tolerance=params.rotation_tollerance,
         z_tolerance=params.z_tollerance,
         max_local_keyframes=params.surroundingKeyframeMaxCount,
+        loop_min_spacing=params.loopClosureMinSpacing,
     )

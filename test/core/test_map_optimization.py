@@ -303,3 +303,32 @@ def test_local_map_cap_bounds_the_map_and_no_cap_changes_nothing():
     for a, b in zip(*no_cap, strict=True):
         np.testing.assert_array_equal(a.pose, b.pose)
         assert a.local_map_keyframes == b.local_map_keyframes
+
+
+def _circle_loops(p: Params, scans: int = 340):
+    opt = map_optimizer_from_params(p)
+    rng = np.random.default_rng(5)
+    loops = []
+    for k in range(scans):
+        pose = true_pose(0.1 * k)
+        surf_w, edge_w = scene_points(pose[:3, 3], rng)
+        inv = pose_inverse(pose)
+        res = opt.process(0.1 * k, transform_points(inv, edge_w), transform_points(inv, surf_w),
+                          ScanMeta())
+        loops += res.loops
+        if k % 10 == 0:
+            opt.detect_loop()
+    opt.close()
+    return opt, loops
+
+
+def test_loop_spacing_leaves_that_much_path_between_loop_factors():
+    p = Params()
+    every = _circle_loops(p)[1]
+    p.loopClosureMinSpacing = 3.0
+    opt, spaced = _circle_loops(p)
+    assert len(every) >= 3 and 1 <= len(spaced) < len(every)
+    pos = opt.keyframes.positions
+    for a, b in zip(spaced, spaced[1:], strict=False):
+        path = np.linalg.norm(np.diff(pos[a.index_from:b.index_from + 1], axis=0), axis=1).sum()
+        assert path >= 3.0
