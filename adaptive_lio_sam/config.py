@@ -303,6 +303,8 @@ class Params:
     surroundingKeyframeRecentSeconds: float = _p(10.0, "s, every keyframe this much older than the "
                                                  "newest joins the local map unthinned (LIO-SAM: "
                                                  "10 s, fixed); 0 = only the thinned ones")
+    surroundingKeyframeMaxCount: int = _p(60, "most keyframes in the local map: the recent ones, then "
+                                          "the nearest (0 = no cap, as LIO-SAM)")
 
     # Loop closure
     loopClosureEnableFlag: bool = _p(True, "detect loops and add loop factors")
@@ -324,6 +326,8 @@ class Params:
                                          "path between the keyframes (overlap)")
     loopClosureMinConstraint: float = _p(0.02, "fraction of the matches whose normals constrain the "
                                          "weakest translation direction (overlap; a corridor: ~0)")
+    loopClosureMinSpacing: float = _p(0.0, "m of travel after a loop factor before the next loop "
+                                      "attempt (0 = every attempt, as LIO-SAM)")
 
     # Visualization
     globalMapVisualizationSearchRadius: float = _p(1000.0, "m, radius of the published global map")
@@ -391,7 +395,8 @@ def _validation_errors(p: Params) -> Iterable[str]:
         yield f"loopClosureFitness = {p.loopClosureFitness!r}: must be one of {', '.join(FITNESS_MODES)}"
     if not 0.0 < p.loopClosureMinOverlap <= 1.0:
         yield f"loopClosureMinOverlap = {p.loopClosureMinOverlap!r}: must be in (0, 1]"
-    for name in ("loopClosureYawSearch", "loopClosureMaxDriftRatio", "loopClosureMinConstraint"):
+    for name in ("loopClosureYawSearch", "loopClosureMaxDriftRatio", "loopClosureMinConstraint",
+                 "loopClosureMinSpacing"):
         if not (getattr(p, name) >= 0 and math.isfinite(getattr(p, name))):
             yield f"{name} = {getattr(p, name)!r}: must be a number >= 0"
     if p.sensorQosReliability not in SENSOR_QOS_RELIABILITIES:
@@ -431,7 +436,7 @@ def _validation_errors(p: Params) -> Iterable[str]:
     if p.saveMapResolution < 0:
         yield f"saveMapResolution = {p.saveMapResolution}: must be >= 0 (0 keeps every point)"
     for name in ("edgeFeatureMinValidNum", "surfFeatureMinValidNum", "surroundingKeyframeSize",
-                 "historyKeyframeSearchNum"):
+                 "historyKeyframeSearchNum", "surroundingKeyframeMaxCount"):
         if getattr(p, name) < 0:
             yield f"{name} = {getattr(p, name)}: must be >= 0"
     yield from _policy_errors(p.interval_policy)

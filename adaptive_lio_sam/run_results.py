@@ -55,6 +55,8 @@ def mapping_cycle_row(stamp: float, res: CycleResult, wall_ms: float, cpu_s: flo
         "fitness_m": None if math.isnan(res.fitness) else round(res.fitness, 5),
         "correspondences": res.correspondences,
         "min_eigenvalue": None if math.isnan(res.min_eigenvalue) else round(res.min_eigenvalue, 3),
+        "map_keyframes": res.local_map_keyframes, "map_corner": res.local_map_points[0],
+        "map_surf": res.local_map_points[1],
     }
     if res.covariance_ros is not None:
         from .core.interval_policy import pose_covariance_traces
