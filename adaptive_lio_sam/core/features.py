@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cloud_info import CLOUD_INFO_DTYPE, LABEL_EDGE, LABEL_NONE, LABEL_SURFACE, CloudInfo
-from .scan_geometry import point_ranges
-from .voxel import voxel_downsample
+from .scan_geometry import column_ranges
+from .voxel import voxel_groups, voxel_means
 
 __all__ = [
     "FeatureExtractor",
@@ -250,39 +250,53 @@ class FeatureExtractor:
             return np.zeros(0, CLOUD_INFO_DTYPE)
         sel_ring = ring.take(index)
         sel = pts.take(index)       # the selected points' records in one gather
-        xyz = np.empty((index.shape[0], 3))
-        for i, name in enumerate(("x", "y", "z")):
-            xyz[:, i] = sel[name]
-        values = np.empty((index.shape[0], 4))
-        for i, name in enumerate(("intensity", "time", "column")):
-            values[:, i] = sel[name]
-        values[:, 3] = sel_ring
         leaf = self.surf_leaf_size
         if leaf <= 0:
-            c, v = xyz, values
-        else:
-            span = xyz[:, 0].max() - xyz[:, 0].min()
-            shift = (np.ceil(span / leaf) + 2.0) * leaf
-            reach = (np.abs(xyz[:, 0]).max() + sel_ring.max() * shift) / leaf
-            if reach < _VOXEL_KEY_REACH:
-                xyz[:, 0] += sel_ring * shift
-                c, v = voxel_downsample(xyz, leaf, values)
-                c[:, 0] -= v[:, 3] * shift
-            else:  # rings too far apart for the voxel keys: one filter per ring
-                starts = np.flatnonzero(np.r_[True, sel_ring[1:] != sel_ring[:-1]])
-                parts = [voxel_downsample(xyz[a:b], leaf, values[a:b])
-                         for a, b in zip(starts, np.r_[starts[1:], sel_ring.shape[0]], strict=True)]
-                c = np.concatenate([p[0] for p in parts])
-                v = np.concatenate([p[1] for p in parts])
-        # voxels come out sorted by key, x first: the ring shift makes them ring-ordered
-        out = _empty_points(c.shape[0])
-        out["x"], out["y"], out["z"] = c[:, 0], c[:, 1], c[:, 2]
-        out["intensity"], out["time"] = v[:, 0], v[:, 1]
-        out["column"] = np.rint(v[:, 2])
-        out["ring"] = np.rint(v[:, 3])
-        out["range"] = point_ranges(c)     # np.linalg.norm(c, axis=1), bit for bit
-        out["label"] = LABEL_SURFACE
-        return out
+            return _surface_points(sel, sel_ring, *(sel[a].astype(np.float64) for a in "xyz"))
+        x = sel["x"].astype(np.float64)
+        span = x.max() - x.min()
+        shift = (np.ceil(span / leaf) + 2.0) * leaf
+        reach = (np.abs(x).max() + sel_ring.max() * shift) / leaf
+        if reach >= _VOXEL_KEY_REACH:   # rings too far apart for the voxel keys: ring by ring
+            starts = np.flatnonzero(np.r_[True, sel_ring[1:] != sel_ring[:-1]]).tolist()
+            parts = [_voxel_surface(sel[a:b], sel_ring[a:b], x[a:b], leaf)
+                     for a, b in zip(starts, starts[1:] + [index.shape[0]], strict=True)]
+            out = _empty_points(sum(p.shape[0] for p in parts))
+            for name in CLOUD_INFO_DTYPE.names:    # np.concatenate would repack the records
+                out[name] = np.concatenate([p[name] for p in parts])
+            return out
+        x += sel_ring * shift
+        return _voxel_surface(sel, sel_ring, x, leaf, shift)
+
+
+def _voxel_surface(sel: np.ndarray, sel_ring: np.ndarray, x: np.ndarray, leaf: float,
+                   shift: float = 0.0) -> np.ndarray:
+    """The voxel centroids of the records ``sel`` with x coordinates ``x`` (float64, each ring
+    shifted by ``shift`` times its number): the averaged fields, the voxel's ring (one per
+    voxel, and the mean of equal small integers is exactly that integer: its first point's)."""
+    inverse, counts, first = voxel_groups(x, sel["y"], sel["z"], leaf)
+    out_ring = sel_ring.take(first)
+    cx = voxel_means(inverse, counts, x)
+    if shift:
+        cx -= out_ring * shift
+    return _surface_points(sel, out_ring, cx, voxel_means(inverse, counts, sel["y"]),
+                           voxel_means(inverse, counts, sel["z"]), inverse, counts)
+
+
+def _surface_points(sel: np.ndarray, out_ring: np.ndarray, cx: np.ndarray, cy: np.ndarray,
+                    cz: np.ndarray, inverse: np.ndarray | None = None,
+                    counts: np.ndarray | None = None) -> np.ndarray:
+    """Surface records from float64 coordinates: the other fields averaged over the voxels
+    ``inverse`` (or copied from ``sel`` without them), the range from the float64 coordinates."""
+    out = _empty_points(cx.shape[0])
+    out["x"], out["y"], out["z"] = cx, cy, cz
+    for name in ("intensity", "time", "column"):
+        value = sel[name] if inverse is None else voxel_means(inverse, counts, sel[name])
+        out[name] = np.rint(value) if name == "column" else value
+    out["ring"] = out_ring
+    out["range"] = column_ranges(cx, cy, cz)     # np.linalg.norm of the (N, 3) points, bit for bit
+    out["label"] = LABEL_SURFACE
+    return out
 
 
 def _empty_points(n: int) -> np.ndarray:

@@ -239,7 +239,11 @@ def azimuth_columns_xy(x: np.ndarray, y: np.ndarray, horizon_scan: int) -> np.nd
 def point_ranges(xyz: np.ndarray) -> np.ndarray:
     """``np.linalg.norm(xyz, axis=1)`` of (N, 3) points, bit for bit (the same sum in the same
     order), in a fifth of its time (no reduction machinery over rows of three)."""
-    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    return column_ranges(xyz[:, 0], xyz[:, 1], xyz[:, 2])
+
+
+def column_ranges(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """:func:`point_ranges` of points given as coordinate columns (N,) each."""
     out = x * x
     out += y * y
     out += z * z

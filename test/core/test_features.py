@@ -141,6 +141,34 @@ def test_surface_cloud_is_voxel_filtered_ring_by_ring():
     assert np.all(np.diff(surf["ring"].astype(int)) >= 0)
 
 
+def test_surface_cloud_of_rings_too_far_apart_for_one_grid():
+    """Rings ~150 km wide: shifted past each other they would leave the voxel keys' reach, so
+    they are filtered one at a time, with the same centroids and fields as each ring alone."""
+    rng = np.random.default_rng(2)
+    rings = [np.sort(rng.uniform(5, 6, 300)) * 3e4 for _ in range(4)]
+    ci = ring_cloud(rings)
+    ci.points["intensity"] = rng.uniform(0, 100, 1200)
+    ci.points["time"] = rng.uniform(0, 0.1, 1200)
+    fe = FeatureExtractor(edge_threshold=1e12, surf_threshold=0.1, surf_leaf_size=0.4)
+    surf = fe.extract(ci).feature_cloud.points
+    pos, length = ring_positions(ci.points["ring"])
+    interior = (pos >= 5) & (pos < length - 5)
+    want = []
+    for k in range(4):
+        p = ci.points[interior & (ci.points["ring"] == k)]
+        xyz, values = voxel_downsample(np.c_[p["x"], p["y"], p["z"]].astype(float), 0.4,
+                                       np.c_[p["intensity"], p["time"], p["column"]].astype(float))
+        w = np.zeros(xyz.shape[0], CLOUD_INFO_DTYPE)
+        w["x"], w["y"], w["z"] = xyz.T
+        w["intensity"], w["time"], w["column"] = values[:, 0], values[:, 1], np.rint(values[:, 2])
+        w["ring"], w["range"], w["label"] = k, np.linalg.norm(xyz, axis=1), LABEL_SURFACE
+        want.append(w)
+    expected = np.zeros(surf.shape[0], CLOUD_INFO_DTYPE)   # field by field: concatenate repacks
+    for name in CLOUD_INFO_DTYPE.names:
+        expected[name] = np.concatenate([w[name] for w in want])
+    assert surf.tobytes() == expected.tobytes()
+
+
 def test_config_factory_uses_lio_sam_parameters():
     from adaptive_lio_sam.config import Params
 

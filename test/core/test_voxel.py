@@ -28,24 +28,29 @@ def test_zero_leaf_is_identity():
     assert np.array_equal(voxel_downsample(pts, 0.0), pts)
 
 
-def test_run_sorting_gives_numpy_unique_exactly():
-    """The voxel labelling sorts runs of equal consecutive keys only: for ordered points (runs),
-    unordered ones (no runs), a single point and a single voxel it must be np.unique's result
-    exactly, and the centroids bit for bit the plain bincount of np.unique's labels."""
-    from adaptive_lio_sam.core.voxel import _unique_inverse_counts, voxel_keys
+def test_voxel_groups_give_numpy_unique_exactly():
+    """The voxel labelling sorts runs of equal consecutive keys only, and sorts compact keys with
+    the positions packed in: for ordered points (runs), unordered ones (no runs), a single point,
+    a single voxel and points wider apart than the packed sort can hold (the argsort path) it
+    must be np.unique's result exactly, ``first`` each voxel's first point, and the centroids
+    bit for bit the plain bincount of np.unique's labels."""
+    from adaptive_lio_sam.core.voxel import voxel_groups, voxel_keys
 
     rng = np.random.default_rng(3)
     # a ring-like sweep: points in angular order, several per voxel in a row, revisits later
     angle = np.sort(rng.uniform(0, 4 * np.pi, 5000))
     ordered = np.column_stack([8 * np.cos(angle), 8 * np.sin(angle), rng.normal(0, 0.05, 5000)])
-    for pts in (ordered, rng.permutation(ordered), ordered[:1], np.zeros((7, 3))):
+    wide = rng.normal(0.0, 2e5, (4000, 3))    # ~2^40 cells of 0.4 m: + 12 bits of position > 63
+    wide[:2000] = np.repeat(wide[:1000], 2, axis=0)  # runs there too
+    for pts in (ordered, rng.permutation(ordered), ordered[:1], np.zeros((7, 3)), wide, wide[::-1]):
         keys = voxel_keys(pts, 0.4)
-        want = np.unique(keys, return_inverse=True, return_counts=True)
-        got = _unique_inverse_counts(keys)
-        assert all(np.array_equal(w, g) for w, g in zip(want, got, strict=True))
-        _, inverse, counts = want
+        unique, *want = np.unique(keys, return_inverse=True, return_counts=True)
+        inverse, counts, first = voxel_groups(pts[:, 0], pts[:, 1], pts[:, 2], 0.4)
+        assert np.array_equal(inverse, want[0]) and np.array_equal(counts, want[1])
+        assert np.array_equal(keys[first], unique)
+        assert np.array_equal(first, [np.flatnonzero(inverse == v)[0] for v in range(unique.shape[0])])
         out = voxel_downsample(pts, 0.4)
-        plain = np.stack([np.bincount(inverse, weights=pts[:, k]) / counts for k in range(3)], axis=1)
+        plain = np.stack([np.bincount(want[0], weights=pts[:, k]) / want[1] for k in range(3)], axis=1)
         assert out.tobytes() == plain.tobytes()
 
 
