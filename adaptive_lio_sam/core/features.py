@@ -137,6 +137,24 @@ def _suppression_extents(column: np.ndarray, ring: np.ndarray, index: np.ndarray
     return fwd, bwd
 
 
+def _first_independent_set(conflicts: tuple[np.ndarray, np.ndarray], dropped: np.ndarray) -> np.ndarray:
+    """The set a sequential greedy over positions 0, 1, ... picks when a pick excludes its
+    conflicting positions and ``dropped`` ones are never picked, in parallel rounds: a position
+    is picked once every open position it conflicts with comes after it."""
+    earlier, later = conflicts
+    state = np.where(dropped, 2, 0).astype(np.int8)      # 0 open, 1 picked, 2 excluded
+    while True:
+        live = (state.take(earlier) == 0) & (state.take(later) == 0)
+        earlier, later = earlier[live], later[live]
+        blocked = np.zeros(state.shape[0], bool)
+        blocked[later] = True
+        new = (state == 0) & ~blocked
+        state[new] = 1
+        if earlier.shape[0] == 0:
+            return state == 1
+        state[later[new.take(earlier)]] = 2
+
+
 @dataclass
 class FeatureResult:
     """Features of one scan.
@@ -210,37 +228,60 @@ class FeatureExtractor:
                     position: np.ndarray, length: np.ndarray, ring: np.ndarray,
                     column: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Edge indices (sorted) and the updated mask of points no longer available."""
-        # sector of each interior point: 6 equal runs of the ring's interior
-        interior = np.maximum(length - 2 * NEIGHBOURS, 1)
-        sector_in_ring = np.minimum((position - NEIGHBOURS) * self.n_sectors // interior, self.n_sectors - 1)
         candidates = np.flatnonzero(valid & ~picked & (curv > self.edge_threshold))
         if candidates.size == 0:
             return np.zeros(0, np.int64), picked
-        sector = ring[candidates] * self.n_sectors + sector_in_ring[candidates]
+        # sector of each candidate: 6 equal runs of the ring's interior (the integer division
+        # for the candidates only: over the whole cloud it took a third of the edge picking)
+        interior = np.maximum(length.take(candidates) - 2 * NEIGHBOURS, 1)
+        sector = position.take(candidates) - NEIGHBOURS
+        sector *= self.n_sectors
+        sector //= interior
+        np.minimum(sector, self.n_sectors - 1, out=sector)
+        sector += ring.take(candidates) * self.n_sectors
         order = np.lexsort((-curv[candidates], sector))
         candidates, sector = candidates[order], sector[order]
-        bounds = np.flatnonzero(np.r_[True, sector[1:] != sector[:-1], True]).tolist()
         fwd, bwd = _suppression_extents(column, ring, candidates)
-        taken = bytearray(picked.astype(np.uint8).tobytes())
-        fwd_l, bwd_l = fwd.tolist(), bwd.tolist()
-        cand_l = candidates.tolist()
-        out: list[int] = []
-        limit = self.max_edges_per_sector
-        # greedy, as LIO-SAM: loops over sectors and their few candidates, never the whole cloud
-        for s in range(len(bounds) - 1):
-            count = 0
-            for c in range(bounds[s], bounds[s + 1]):
-                i = cand_l[c]
-                if taken[i]:
-                    continue
-                out.append(i)
-                count += 1
-                lo, hi = i - bwd_l[c], i + fwd_l[c] + 1
-                taken[lo:hi] = b"\x01" * (hi - lo)
-                if count >= limit:
-                    break
-        edges = np.sort(np.asarray(out, dtype=np.int64)) if out else np.zeros(0, np.int64)
-        return edges, np.frombuffer(bytes(taken), dtype=np.uint8).astype(bool)
+        # conflicts: candidates within each other's suppression run (the relation is symmetric:
+        # both runs stop at the same column gaps), as (earlier, later) positions in pick order
+        slot = np.full(picked.shape[0] + NEIGHBOURS + 1, -1, np.int64)
+        slot[candidates] = np.arange(candidates.shape[0])
+        first, second = [], []
+        for step in range(1, NEIGHBOURS + 1):
+            partner = slot.take(candidates + step)
+            near = np.flatnonzero((fwd >= step) & (partner >= 0))
+            first.append(near)
+            second.append(partner.take(near))
+        a, b = np.concatenate(first), np.concatenate(second)
+        conflicts = (np.minimum(a, b), np.maximum(a, b))
+        # the sequential greedy (sector by sector, each from its largest curvature, at most
+        # max_edges_per_sector) is the first independent set in pick order of the candidates
+        # that come before their sector's last allowed pick; iterate to that fixed point
+        heads = np.flatnonzero(np.r_[True, sector[1:] != sector[:-1]])
+        dropped = np.zeros(candidates.shape[0], bool)
+        while True:
+            chosen = _first_independent_set(conflicts, dropped)
+            # chosen before each candidate within its sector
+            before = np.cumsum(chosen)
+            before -= chosen
+            before -= np.repeat(before.take(heads), np.diff(np.r_[heads, before.shape[0]]))
+            capped = before >= self.max_edges_per_sector
+            # a newly capped candidate chosen without the cap may have suppressed one that is
+            # not capped: only then (or when the cap shrank) can the set change
+            lost = chosen & capped & ~dropped
+            chosen &= ~capped
+            if not np.any(dropped & ~capped) and not np.any(
+                    (lost.take(conflicts[0]) & ~capped.take(conflicts[1]))
+                    | (lost.take(conflicts[1]) & ~capped.take(conflicts[0]))):
+                break
+            dropped = capped
+        edges = candidates[chosen]
+        # the points the edges suppress (themselves included), and those taken before
+        offsets = np.arange(-NEIGHBOURS, NEIGHBOURS + 1)
+        inside = (offsets >= -bwd[chosen][:, None]) & (offsets <= fwd[chosen][:, None])
+        taken = picked.copy()
+        taken[(edges[:, None] + offsets)[inside]] = True
+        return np.sort(edges), taken
 
     def _downsample_per_ring(self, pts: np.ndarray, index: np.ndarray, ring: np.ndarray) -> np.ndarray:
         """PCL VoxelGrid on each ring's points separately, as LIO-SAM, in one pass: every ring

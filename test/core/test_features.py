@@ -169,6 +169,53 @@ def test_surface_cloud_of_rings_too_far_apart_for_one_grid():
     assert surf.tobytes() == expected.tobytes()
 
 
+def _sequential_edge_pick(fe, curv, valid, picked, position, length, ring, column):
+    """LIO-SAM's greedy edge pick as a plain loop: sector after sector, largest curvature first,
+    each pick suppressing its neighbours up to a column gap over 10 or the ring's end."""
+    interior = np.maximum(length - 10, 1)
+    sector = ring * fe.n_sectors + np.minimum((position - 5) * fe.n_sectors // interior, fe.n_sectors - 1)
+    taken = picked.copy()
+    edges = []
+    cand = np.flatnonzero(valid & ~picked & (curv > fe.edge_threshold))
+    for s in np.unique(sector[cand]):
+        count = 0
+        for i in sorted(cand[sector[cand] == s], key=lambda i: -curv[i]):   # stable: ties by index
+            if taken[i]:
+                continue
+            edges.append(i)
+            count += 1
+            taken[i] = True
+            for direction in (1, -1):
+                j = i
+                for _ in range(5):
+                    k = j + direction
+                    if not (0 <= k < ring.shape[0]) or ring[k] != ring[j] or abs(column[k] - column[j]) > 10:
+                        break
+                    taken[k] = True
+                    j = k
+            if count >= fe.max_edges_per_sector:
+                break
+    return np.sort(np.asarray(edges, dtype=np.int64)), taken
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_vectorized_edge_pick_makes_the_sequential_picks(seed):
+    """The parallel first-independent-set pick equals the greedy loop: short rings (sectors of
+    a few points, suppression across sector ends), capped sectors, tied curvatures, gaps."""
+    rng = np.random.default_rng(seed)
+    lengths = rng.choice([11, 12, 16, 25, 40, 200], size=8)
+    ring = np.repeat(np.arange(8), lengths)
+    position, length = ring_positions(ring)
+    column = np.concatenate([np.cumsum(rng.choice([1, 1, 1, 2, 11, 30], size=k)) for k in lengths])
+    curv = np.round(rng.exponential(2.0, ring.shape[0]), 1)      # many ties
+    valid = (position >= 5) & (position < length - 5)
+    picked = (rng.uniform(size=ring.shape[0]) < 0.1) | ~valid
+    fe = FeatureExtractor(edge_threshold=1.0, max_edges_per_sector=int(rng.choice([1, 2, 3, 20])))
+    want = _sequential_edge_pick(fe, curv, valid, picked, position, length, ring, column)
+    got = fe._pick_edges(curv, valid, picked, position, length, ring, column)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
 def test_config_factory_uses_lio_sam_parameters():
     from adaptive_lio_sam.config import Params
 
