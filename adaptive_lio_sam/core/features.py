@@ -56,8 +56,9 @@ def ring_positions(ring: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                          "ring-then-column order (as image projection produces it)")
     starts = np.flatnonzero(np.r_[True, ring[1:] != ring[:-1]])
     lengths = np.diff(np.r_[starts, n])
-    run = np.repeat(np.arange(starts.shape[0]), lengths)
-    return np.arange(n) - starts[run], lengths[run]
+    position = np.arange(n)
+    position -= np.repeat(starts, lengths)
+    return position, np.repeat(lengths, lengths)
 
 
 def curvature(rng: np.ndarray, position: np.ndarray, length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
