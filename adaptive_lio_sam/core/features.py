@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cloud_info import CLOUD_INFO_DTYPE, LABEL_EDGE, LABEL_NONE, LABEL_SURFACE, CloudInfo
-from .scan_geometry import point_ranges
-from .voxel import voxel_downsample
+from .scan_geometry import column_ranges
+from .voxel import voxel_groups, voxel_means
 
 __all__ = [
     "FeatureExtractor",
@@ -56,8 +56,9 @@ def ring_positions(ring: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                          "ring-then-column order (as image projection produces it)")
     starts = np.flatnonzero(np.r_[True, ring[1:] != ring[:-1]])
     lengths = np.diff(np.r_[starts, n])
-    run = np.repeat(np.arange(starts.shape[0]), lengths)
-    return np.arange(n) - starts[run], lengths[run]
+    position = np.arange(n)
+    position -= np.repeat(starts, lengths)
+    return position, np.repeat(lengths, lengths)
 
 
 def curvature(rng: np.ndarray, position: np.ndarray, length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -137,6 +138,24 @@ def _suppression_extents(column: np.ndarray, ring: np.ndarray, index: np.ndarray
     return fwd, bwd
 
 
+def _first_independent_set(conflicts: tuple[np.ndarray, np.ndarray], dropped: np.ndarray) -> np.ndarray:
+    """The set a sequential greedy over positions 0, 1, ... picks when a pick excludes its
+    conflicting positions and ``dropped`` ones are never picked, in parallel rounds: a position
+    is picked once every open position it conflicts with comes after it."""
+    earlier, later = conflicts
+    state = np.where(dropped, 2, 0).astype(np.int8)      # 0 open, 1 picked, 2 excluded
+    while True:
+        live = (state.take(earlier) == 0) & (state.take(later) == 0)
+        earlier, later = earlier[live], later[live]
+        blocked = np.zeros(state.shape[0], bool)
+        blocked[later] = True
+        new = (state == 0) & ~blocked
+        state[new] = 1
+        if earlier.shape[0] == 0:
+            return state == 1
+        state[later[new.take(earlier)]] = 2
+
+
 @dataclass
 class FeatureResult:
     """Features of one scan.
@@ -210,37 +229,60 @@ class FeatureExtractor:
                     position: np.ndarray, length: np.ndarray, ring: np.ndarray,
                     column: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Edge indices (sorted) and the updated mask of points no longer available."""
-        # sector of each interior point: 6 equal runs of the ring's interior
-        interior = np.maximum(length - 2 * NEIGHBOURS, 1)
-        sector_in_ring = np.minimum((position - NEIGHBOURS) * self.n_sectors // interior, self.n_sectors - 1)
         candidates = np.flatnonzero(valid & ~picked & (curv > self.edge_threshold))
         if candidates.size == 0:
             return np.zeros(0, np.int64), picked
-        sector = ring[candidates] * self.n_sectors + sector_in_ring[candidates]
+        # sector of each candidate: 6 equal runs of the ring's interior (the integer division
+        # for the candidates only: over the whole cloud it took a third of the edge picking)
+        interior = np.maximum(length.take(candidates) - 2 * NEIGHBOURS, 1)
+        sector = position.take(candidates) - NEIGHBOURS
+        sector *= self.n_sectors
+        sector //= interior
+        np.minimum(sector, self.n_sectors - 1, out=sector)
+        sector += ring.take(candidates) * self.n_sectors
         order = np.lexsort((-curv[candidates], sector))
         candidates, sector = candidates[order], sector[order]
-        bounds = np.flatnonzero(np.r_[True, sector[1:] != sector[:-1], True]).tolist()
         fwd, bwd = _suppression_extents(column, ring, candidates)
-        taken = bytearray(picked.astype(np.uint8).tobytes())
-        fwd_l, bwd_l = fwd.tolist(), bwd.tolist()
-        cand_l = candidates.tolist()
-        out: list[int] = []
-        limit = self.max_edges_per_sector
-        # greedy, as LIO-SAM: loops over sectors and their few candidates, never the whole cloud
-        for s in range(len(bounds) - 1):
-            count = 0
-            for c in range(bounds[s], bounds[s + 1]):
-                i = cand_l[c]
-                if taken[i]:
-                    continue
-                out.append(i)
-                count += 1
-                lo, hi = i - bwd_l[c], i + fwd_l[c] + 1
-                taken[lo:hi] = b"\x01" * (hi - lo)
-                if count >= limit:
-                    break
-        edges = np.sort(np.asarray(out, dtype=np.int64)) if out else np.zeros(0, np.int64)
-        return edges, np.frombuffer(bytes(taken), dtype=np.uint8).astype(bool)
+        # conflicts: candidates within each other's suppression run (the relation is symmetric:
+        # both runs stop at the same column gaps), as (earlier, later) positions in pick order
+        slot = np.full(picked.shape[0] + NEIGHBOURS + 1, -1, np.int64)
+        slot[candidates] = np.arange(candidates.shape[0])
+        first, second = [], []
+        for step in range(1, NEIGHBOURS + 1):
+            partner = slot.take(candidates + step)
+            near = np.flatnonzero((fwd >= step) & (partner >= 0))
+            first.append(near)
+            second.append(partner.take(near))
+        a, b = np.concatenate(first), np.concatenate(second)
+        conflicts = (np.minimum(a, b), np.maximum(a, b))
+        # the sequential greedy (sector by sector, each from its largest curvature, at most
+        # max_edges_per_sector) is the first independent set in pick order of the candidates
+        # that come before their sector's last allowed pick; iterate to that fixed point
+        heads = np.flatnonzero(np.r_[True, sector[1:] != sector[:-1]])
+        dropped = np.zeros(candidates.shape[0], bool)
+        while True:
+            chosen = _first_independent_set(conflicts, dropped)
+            # chosen before each candidate within its sector
+            before = np.cumsum(chosen)
+            before -= chosen
+            before -= np.repeat(before.take(heads), np.diff(np.r_[heads, before.shape[0]]))
+            capped = before >= self.max_edges_per_sector
+            # a newly capped candidate chosen without the cap may have suppressed one that is
+            # not capped: only then (or when the cap shrank) can the set change
+            lost = chosen & capped & ~dropped
+            chosen &= ~capped
+            if not np.any(dropped & ~capped) and not np.any(
+                    (lost.take(conflicts[0]) & ~capped.take(conflicts[1]))
+                    | (lost.take(conflicts[1]) & ~capped.take(conflicts[0]))):
+                break
+            dropped = capped
+        edges = candidates[chosen]
+        # the points the edges suppress (themselves included), and those taken before
+        offsets = np.arange(-NEIGHBOURS, NEIGHBOURS + 1)
+        inside = (offsets >= -bwd[chosen][:, None]) & (offsets <= fwd[chosen][:, None])
+        taken = picked.copy()
+        taken[(edges[:, None] + offsets)[inside]] = True
+        return np.sort(edges), taken
 
     def _downsample_per_ring(self, pts: np.ndarray, index: np.ndarray, ring: np.ndarray) -> np.ndarray:
         """PCL VoxelGrid on each ring's points separately, as LIO-SAM, in one pass: every ring
@@ -250,39 +292,53 @@ class FeatureExtractor:
             return np.zeros(0, CLOUD_INFO_DTYPE)
         sel_ring = ring.take(index)
         sel = pts.take(index)       # the selected points' records in one gather
-        xyz = np.empty((index.shape[0], 3))
-        for i, name in enumerate(("x", "y", "z")):
-            xyz[:, i] = sel[name]
-        values = np.empty((index.shape[0], 4))
-        for i, name in enumerate(("intensity", "time", "column")):
-            values[:, i] = sel[name]
-        values[:, 3] = sel_ring
         leaf = self.surf_leaf_size
         if leaf <= 0:
-            c, v = xyz, values
-        else:
-            span = xyz[:, 0].max() - xyz[:, 0].min()
-            shift = (np.ceil(span / leaf) + 2.0) * leaf
-            reach = (np.abs(xyz[:, 0]).max() + sel_ring.max() * shift) / leaf
-            if reach < _VOXEL_KEY_REACH:
-                xyz[:, 0] += sel_ring * shift
-                c, v = voxel_downsample(xyz, leaf, values)
-                c[:, 0] -= v[:, 3] * shift
-            else:  # rings too far apart for the voxel keys: one filter per ring
-                starts = np.flatnonzero(np.r_[True, sel_ring[1:] != sel_ring[:-1]])
-                parts = [voxel_downsample(xyz[a:b], leaf, values[a:b])
-                         for a, b in zip(starts, np.r_[starts[1:], sel_ring.shape[0]], strict=True)]
-                c = np.concatenate([p[0] for p in parts])
-                v = np.concatenate([p[1] for p in parts])
-        # voxels come out sorted by key, x first: the ring shift makes them ring-ordered
-        out = _empty_points(c.shape[0])
-        out["x"], out["y"], out["z"] = c[:, 0], c[:, 1], c[:, 2]
-        out["intensity"], out["time"] = v[:, 0], v[:, 1]
-        out["column"] = np.rint(v[:, 2])
-        out["ring"] = np.rint(v[:, 3])
-        out["range"] = point_ranges(c)     # np.linalg.norm(c, axis=1), bit for bit
-        out["label"] = LABEL_SURFACE
-        return out
+            return _surface_points(sel, sel_ring, *(sel[a].astype(np.float64) for a in "xyz"))
+        x = sel["x"].astype(np.float64)
+        span = x.max() - x.min()
+        shift = (np.ceil(span / leaf) + 2.0) * leaf
+        reach = (np.abs(x).max() + sel_ring.max() * shift) / leaf
+        if reach >= _VOXEL_KEY_REACH:   # rings too far apart for the voxel keys: ring by ring
+            starts = np.flatnonzero(np.r_[True, sel_ring[1:] != sel_ring[:-1]]).tolist()
+            parts = [_voxel_surface(sel[a:b], sel_ring[a:b], x[a:b], leaf)
+                     for a, b in zip(starts, starts[1:] + [index.shape[0]], strict=True)]
+            out = _empty_points(sum(p.shape[0] for p in parts))
+            for name in CLOUD_INFO_DTYPE.names:    # np.concatenate would repack the records
+                out[name] = np.concatenate([p[name] for p in parts])
+            return out
+        x += sel_ring * shift
+        return _voxel_surface(sel, sel_ring, x, leaf, shift)
+
+
+def _voxel_surface(sel: np.ndarray, sel_ring: np.ndarray, x: np.ndarray, leaf: float,
+                   shift: float = 0.0) -> np.ndarray:
+    """The voxel centroids of the records ``sel`` with x coordinates ``x`` (float64, each ring
+    shifted by ``shift`` times its number): the averaged fields, the voxel's ring (one per
+    voxel, and the mean of equal small integers is exactly that integer: its first point's)."""
+    inverse, counts, first = voxel_groups(x, sel["y"], sel["z"], leaf)
+    out_ring = sel_ring.take(first)
+    cx = voxel_means(inverse, counts, x)
+    if shift:
+        cx -= out_ring * shift
+    return _surface_points(sel, out_ring, cx, voxel_means(inverse, counts, sel["y"]),
+                           voxel_means(inverse, counts, sel["z"]), inverse, counts)
+
+
+def _surface_points(sel: np.ndarray, out_ring: np.ndarray, cx: np.ndarray, cy: np.ndarray,
+                    cz: np.ndarray, inverse: np.ndarray | None = None,
+                    counts: np.ndarray | None = None) -> np.ndarray:
+    """Surface records from float64 coordinates: the other fields averaged over the voxels
+    ``inverse`` (or copied from ``sel`` without them), the range from the float64 coordinates."""
+    out = _empty_points(cx.shape[0])
+    out["x"], out["y"], out["z"] = cx, cy, cz
+    for name in ("intensity", "time", "column"):
+        value = sel[name] if inverse is None else voxel_means(inverse, counts, sel[name])
+        out[name] = np.rint(value) if name == "column" else value
+    out["ring"] = out_ring
+    out["range"] = column_ranges(cx, cy, cz)     # np.linalg.norm of the (N, 3) points, bit for bit
+    out["label"] = LABEL_SURFACE
+    return out
 
 
 def _empty_points(n: int) -> np.ndarray:

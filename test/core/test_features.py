@@ -141,6 +141,81 @@ def test_surface_cloud_is_voxel_filtered_ring_by_ring():
     assert np.all(np.diff(surf["ring"].astype(int)) >= 0)
 
 
+def test_surface_cloud_of_rings_too_far_apart_for_one_grid():
+    """Rings ~150 km wide: shifted past each other they would leave the voxel keys' reach, so
+    they are filtered one at a time, with the same centroids and fields as each ring alone."""
+    rng = np.random.default_rng(2)
+    rings = [np.sort(rng.uniform(5, 6, 300)) * 3e4 for _ in range(4)]
+    ci = ring_cloud(rings)
+    ci.points["intensity"] = rng.uniform(0, 100, 1200)
+    ci.points["time"] = rng.uniform(0, 0.1, 1200)
+    fe = FeatureExtractor(edge_threshold=1e12, surf_threshold=0.1, surf_leaf_size=0.4)
+    surf = fe.extract(ci).feature_cloud.points
+    pos, length = ring_positions(ci.points["ring"])
+    interior = (pos >= 5) & (pos < length - 5)
+    want = []
+    for k in range(4):
+        p = ci.points[interior & (ci.points["ring"] == k)]
+        xyz, values = voxel_downsample(np.c_[p["x"], p["y"], p["z"]].astype(float), 0.4,
+                                       np.c_[p["intensity"], p["time"], p["column"]].astype(float))
+        w = np.zeros(xyz.shape[0], CLOUD_INFO_DTYPE)
+        w["x"], w["y"], w["z"] = xyz.T
+        w["intensity"], w["time"], w["column"] = values[:, 0], values[:, 1], np.rint(values[:, 2])
+        w["ring"], w["range"], w["label"] = k, np.linalg.norm(xyz, axis=1), LABEL_SURFACE
+        want.append(w)
+    expected = np.zeros(surf.shape[0], CLOUD_INFO_DTYPE)   # field by field: concatenate repacks
+    for name in CLOUD_INFO_DTYPE.names:
+        expected[name] = np.concatenate([w[name] for w in want])
+    assert surf.tobytes() == expected.tobytes()
+
+
+def _sequential_edge_pick(fe, curv, valid, picked, position, length, ring, column):
+    """LIO-SAM's greedy edge pick as a plain loop: sector after sector, largest curvature first,
+    each pick suppressing its neighbours up to a column gap over 10 or the ring's end."""
+    interior = np.maximum(length - 10, 1)
+    sector = ring * fe.n_sectors + np.minimum((position - 5) * fe.n_sectors // interior, fe.n_sectors - 1)
+    taken = picked.copy()
+    edges = []
+    cand = np.flatnonzero(valid & ~picked & (curv > fe.edge_threshold))
+    for s in np.unique(sector[cand]):
+        count = 0
+        for i in sorted(cand[sector[cand] == s], key=lambda i: -curv[i]):   # stable: ties by index
+            if taken[i]:
+                continue
+            edges.append(i)
+            count += 1
+            taken[i] = True
+            for direction in (1, -1):
+                j = i
+                for _ in range(5):
+                    k = j + direction
+                    if not (0 <= k < ring.shape[0]) or ring[k] != ring[j] or abs(column[k] - column[j]) > 10:
+                        break
+                    taken[k] = True
+                    j = k
+            if count >= fe.max_edges_per_sector:
+                break
+    return np.sort(np.asarray(edges, dtype=np.int64)), taken
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_vectorized_edge_pick_makes_the_sequential_picks(seed):
+    """The parallel first-independent-set pick equals the greedy loop: short rings (sectors of
+    a few points, suppression across sector ends), capped sectors, tied curvatures, gaps."""
+    rng = np.random.default_rng(seed)
+    lengths = rng.choice([11, 12, 16, 25, 40, 200], size=8)
+    ring = np.repeat(np.arange(8), lengths)
+    position, length = ring_positions(ring)
+    column = np.concatenate([np.cumsum(rng.choice([1, 1, 1, 2, 11, 30], size=k)) for k in lengths])
+    curv = np.round(rng.exponential(2.0, ring.shape[0]), 1)      # many ties
+    valid = (position >= 5) & (position < length - 5)
+    picked = (rng.uniform(size=ring.shape[0]) < 0.1) | ~valid
+    fe = FeatureExtractor(edge_threshold=1.0, max_edges_per_sector=int(rng.choice([1, 2, 3, 20])))
+    want = _sequential_edge_pick(fe, curv, valid, picked, position, length, ring, column)
+    got = fe._pick_edges(curv, valid, picked, position, length, ring, column)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
 def test_config_factory_uses_lio_sam_parameters():
     from adaptive_lio_sam.config import Params
 
