@@ -3,6 +3,7 @@ status reports, and the ``main()`` wrapper (clean exit on Ctrl-C / SIGTERM, clea
 bad configuration)."""
 from __future__ import annotations
 
+import math
 import os
 import signal
 import sys
@@ -177,6 +178,11 @@ def _test_raise_after(prog: str) -> int | None:
 # interpreter's atexit) is not worth waiting for: once in the CI suite an imu_preintegration
 # that had written everything did not exit within 65 s, and slam_run had to kill it
 _TEARDOWN_LIMIT_S = 15.0
+# ... and once an image_projection stuck in teardown for 60 s without the watchdog's message:
+# C code holding the GIL (DDS destruction) starves the watchdog thread. The kernel's alarm
+# needs no GIL: this many seconds after the thread's limit, SIGALRM (default action) ends the
+# process; slam_run reads that exit as "saved, teardown cut short" (runner/nodes.py)
+_TEARDOWN_ALARM_MARGIN_S = 5
 
 
 def _arm_teardown_watchdog(prog: str, code: int) -> None:
@@ -187,6 +193,9 @@ def _arm_teardown_watchdog(prog: str, code: int) -> None:
         os._exit(code)
 
     threading.Thread(target=expire, name="teardown_watchdog", daemon=True).start()
+    if hasattr(signal, "alarm") and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        signal.alarm(math.ceil(_TEARDOWN_LIMIT_S) + _TEARDOWN_ALARM_MARGIN_S)
 
 
 def exit_process(code: int) -> NoReturn:

@@ -17,6 +17,7 @@ from ..config import ConfigError, read_param_yaml
 from ..core.metrics import MetricsError, Trajectory, path_length, read_tum
 from ..runfolder import RUN_STATUS, RunFolder, RunFolderError
 from ..runfolder import read_json as read_run_json
+from ..runner.nodes import CLEAN_EXITS, PIPELINE_NODES
 
 __all__ = ["ReportError", "FailureBounds", "RunRecord", "run_label", "load_run", "load_runs",
            "diagnose", "bag_end_stamp", "machine_info", "read_json", "load_context",
@@ -26,10 +27,6 @@ __all__ = ["ReportError", "FailureBounds", "RunRecord", "run_label", "load_run",
 
 CONTEXT_FILE = "evaluation.json"
 RUN_STATUS_FILE = RUN_STATUS
-PIPELINE_NODES = ("image_projection", "feature_extraction", "imu_preintegration",
-                  "map_optimization", "interval_policy")
-# SIGINT (-2 from Popen, 130 from a shell) is how slam_run stops every node
-_CLEAN_EXITS = (0, -2, 130)
 _LOST_REGISTRATIONS = ("too_few_correspondences", "too_few_features")
 POLICY_MAX_KEYS = ("interval_policy.threshold.long_interval", "interval_policy.adaptive.max_interval")
 _POLICY_ORDER = {"static": 0, "threshold": 1, "adaptive": 2, "budget": 3}
@@ -261,7 +258,7 @@ def diagnose(run: RunRecord, bounds: FailureBounds | None = None, *,
         return "fail", [f"the pipeline wrote no metrics (slam_run exit code {code}){detail}; "
                         f"see {run.path / 'logs'}"]
     for node, code in (run.metrics.get("exit_codes") or {}).items():
-        if code is None or code in _CLEAN_EXITS:
+        if code is None or code in CLEAN_EXITS:
             continue
         if node == "bag_player":
             reasons.append(f"the bag player exited with code {code} (see player_summary.json)")

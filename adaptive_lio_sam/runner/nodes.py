@@ -22,10 +22,16 @@ from ..topics import (
 )
 
 __all__ = ["PIPELINE_NODES", "NodeProcesses", "child_env", "node_command", "pipeline_graph",
-           "exit_text", "signal_name"]
+           "exit_text", "signal_name", "CLEAN_EXITS", "TEARDOWN_ALARM_EXIT"]
 
 PIPELINE_NODES = ("image_projection", "feature_extraction", "imu_preintegration",
                   "map_optimization", "interval_policy")
+# a node's SIGALRM is its teardown alarm, armed only after its results were saved
+# (nodes/base.py: a teardown stuck in C code that holds the GIL)
+TEARDOWN_ALARM_EXIT = -signal.SIGALRM
+# how a node that saved its results ends: normally, by slam_run's SIGINT (-2 from Popen, 130
+# from a shell), or by its teardown alarm
+CLEAN_EXITS = (0, -signal.SIGINT, 130, TEARDOWN_ALARM_EXIT)
 
 
 def child_env(extra_env: dict | None = None) -> dict:

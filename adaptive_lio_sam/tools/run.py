@@ -25,7 +25,9 @@ from .. import cli
 from ..config import ConfigError, Params, default_config_dir, load_params, write_params_yaml
 from ..runfolder import Observations, RunFolder, RunFolderError
 from ..runner.nodes import (
+    CLEAN_EXITS,
     PIPELINE_NODES,
+    TEARDOWN_ALARM_EXIT,
     NodeProcesses,
     child_env,
     exit_text,
@@ -222,7 +224,11 @@ def run_pipeline(cfg: RunConfig, params: Params) -> int:
         return 130
     if end.status != "finished":
         return 1
-    failed = [n for n in PIPELINE_NODES if children.procs[n].returncode not in (0, -2, 130)]
+    for n in PIPELINE_NODES:
+        if children.procs[n].returncode == TEARDOWN_ALARM_EXIT:
+            print(f"slam_run: {n} saved its results, then its teardown hung; its alarm ended it "
+                  "(nothing lost)", file=sys.stderr)
+    failed = [n for n in PIPELINE_NODES if children.procs[n].returncode not in CLEAN_EXITS]
     for n in failed:
         print(f"slam_run: {n} exited with {exit_text(children.procs[n].returncode)} while "
               f"saving:\n{children.log_tail(n)}", file=sys.stderr)

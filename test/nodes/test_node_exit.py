@@ -37,6 +37,11 @@ _HANGING_NODE = textwrap.dedent("""
 
     class HangingExecutor(SingleThreadedExecutor):
         def shutdown(self, timeout_sec=None):
+            if sys.argv[3:] == ["gil"]:
+                # C code that never lets go of the GIL (a regular expression backtracking
+                # for ever): the watchdog thread cannot run
+                import re
+                re.match(r"(a+)+$", "a" * 64 + "b")
             threading.Event().wait()   # forever
 
     base.exit_process(base.run_node(Saver, ["saver"], prog="saver",
@@ -99,6 +104,30 @@ _SLOW_SAVER = textwrap.dedent("""
 
     base.exit_process(base.run_node(SlowSaver, ["slow_saver"], prog="slow_saver"))
 """)
+
+
+def test_a_teardown_that_holds_the_gil_is_ended_by_the_kernel_alarm(tmp_path) -> None:
+    """Seen in CI: an image_projection that had saved hung in teardown without the watchdog's
+    message (C code held the GIL) until slam_run killed it 65 s later and failed the run. The
+    alarm ends it with SIGALRM, which slam_run reads as saved (runner/nodes.py)."""
+    from adaptive_lio_sam.nodes import base
+    from adaptive_lio_sam.runner.nodes import CLEAN_EXITS, TEARDOWN_ALARM_EXIT
+
+    proc, result = _start_node(tmp_path, _HANGING_NODE, "1.0", "gil")
+    try:
+        _wait_for(result.with_suffix(".ready"), proc, "the node did not come up")
+        proc.send_signal(signal.SIGINT)
+        start = time.monotonic()
+        out, _ = proc.communicate(timeout=30)
+        took = time.monotonic() - start
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert result.read_text() == "saved"
+    assert proc.returncode == TEARDOWN_ALARM_EXIT, out
+    assert TEARDOWN_ALARM_EXIT in CLEAN_EXITS
+    assert "teardown did not finish" not in out   # the thread never got the GIL
+    assert took < 1.0 + base._TEARDOWN_ALARM_MARGIN_S + 10
 
 
 def test_a_second_sigint_while_saving_does_not_interrupt_the_save(tmp_path) -> None:

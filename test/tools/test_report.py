@@ -227,6 +227,8 @@ def test_a_diverged_run_fails_with_its_reason(tmp_path: Path, kwargs: dict, reas
     dict(stop_after_s=55.0),  # the last 5 s without a pose: under 10 s
     dict(gps=12.0),           # GPS with multipath far off, but the ground truth says the track is good
     dict(exit_codes={"map_optimization": -2, "interval_policy": 130}),   # stopped by SIGINT
+    # saved, then the teardown alarm ended a hung teardown (nodes/base.py)
+    dict(exit_codes={"image_projection": -14}),
 ])
 def test_a_healthy_run_is_ok(tmp_path: Path, kwargs: dict) -> None:
     status, reasons = diagnose(load_run(fake_run(tmp_path, "static_0.1s", **kwargs)))
