@@ -69,15 +69,22 @@ def _wait_for(path, proc, what: str, limit_s: float = 30.0) -> None:
         time.sleep(0.02)
 
 
-def test_a_hanging_teardown_ends_after_the_save_with_the_exit_code(tmp_path) -> None:
-    proc, result = _start_node(tmp_path, _HANGING_NODE, "1.0")
+def _interrupt_once_up(proc, result, timeout: float) -> tuple[str, float]:
+    """SIGINT to the node once it is up; its output and the seconds it took to end."""
     try:
         _wait_for(result.with_suffix(".ready"), proc, "the node did not come up")
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=20)
+        start = time.monotonic()
+        out, _ = proc.communicate(timeout=timeout)
+        return out, time.monotonic() - start
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_a_hanging_teardown_ends_after_the_save_with_the_exit_code(tmp_path) -> None:
+    proc, result = _start_node(tmp_path, _HANGING_NODE, "1.0")
+    out, _ = _interrupt_once_up(proc, result, timeout=20)
     assert result.read_text() == "saved"
     assert proc.returncode == 0, out
     assert "teardown did not finish" in out
@@ -114,15 +121,7 @@ def test_a_teardown_that_holds_the_gil_is_ended_by_the_kernel_alarm(tmp_path) ->
     from adaptive_lio_sam.runner.nodes import CLEAN_EXITS, TEARDOWN_ALARM_EXIT
 
     proc, result = _start_node(tmp_path, _HANGING_NODE, "1.0", "gil")
-    try:
-        _wait_for(result.with_suffix(".ready"), proc, "the node did not come up")
-        proc.send_signal(signal.SIGINT)
-        start = time.monotonic()
-        out, _ = proc.communicate(timeout=30)
-        took = time.monotonic() - start
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    out, took = _interrupt_once_up(proc, result, timeout=30)
     assert result.read_text() == "saved"
     assert proc.returncode == TEARDOWN_ALARM_EXIT, out
     assert TEARDOWN_ALARM_EXIT in CLEAN_EXITS
