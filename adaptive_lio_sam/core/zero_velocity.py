@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .geometry import so3_log
+
 __all__ = ["RestDetector"]
 
 
@@ -103,5 +105,4 @@ class RestDetector:
     def _near(self, past: _Correction, current: _Correction) -> bool:
         if float(np.linalg.norm(current.position - past.position)) > self.radius:
             return False
-        cos = (float(np.trace(past.rotation.T @ current.rotation)) - 1.0) / 2.0
-        return math.acos(max(-1.0, min(1.0, cos))) <= self.max_rotation
+        return float(np.linalg.norm(so3_log(past.rotation.T @ current.rotation))) <= self.max_rotation
