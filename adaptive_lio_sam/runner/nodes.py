@@ -26,6 +26,8 @@ __all__ = ["PIPELINE_NODES", "NodeProcesses", "child_env", "node_command", "pipe
 
 PIPELINE_NODES = ("image_projection", "feature_extraction", "imu_preintegration",
                   "map_optimization", "interval_policy")
+# slam_run repeats its SIGINT this often to a process that has not ended
+_SIGINT_RESEND_S = 3.0
 # a node's SIGALRM is its teardown alarm, armed only after its results were saved
 # (nodes/base.py: a teardown stuck in C code that holds the GIL)
 TEARDOWN_ALARM_EXIT = -signal.SIGALRM
@@ -82,19 +84,31 @@ class NodeProcesses:
         """The first of ``names`` that has exited (before slam_run stops them: a fault)."""
         return next((n for n in names if n in self.procs and self.procs[n].poll() is not None), None)
 
-    def stop(self, names: list[str] | None = None, timeout: float = 60.0) -> None:
+    def stop(self, names: list[str] | None = None, timeout: float = 60.0,
+             resend_s: float = _SIGINT_RESEND_S) -> None:
+        """SIGINT to every process, again every ``resend_s`` to those still running (one that
+        arrives while Python imports can be swallowed: "Exception ignored in ... _ModuleLock
+        cb ... KeyboardInterrupt", and the node then ran until slam_run's timeout; a repeated
+        SIGINT is harmless to a node that is saving, see nodes/base.py), then SIGTERM and
+        SIGKILL to one still there after ``timeout``."""
         names = list(self.procs) if names is None else names
-        for n in names:
-            p = self.procs.get(n)
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGINT)
         deadline = time.monotonic() + timeout
+        running = [self.procs[n] for n in names if n in self.procs]
+        while True:
+            running = [p for p in running if p.poll() is None]
+            if not running or time.monotonic() >= deadline:
+                break
+            for p in running:
+                p.send_signal(signal.SIGINT)
+            until = min(deadline, time.monotonic() + resend_s)
+            while time.monotonic() < until and any(p.poll() is None for p in running):
+                time.sleep(0.05)
         for n in names:
             p = self.procs.get(n)
             if p is None:
                 continue
             try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+                p.wait(timeout=0.1)
             except subprocess.TimeoutExpired:
                 print(f"slam_run: {n} did not stop within {timeout:.0f} s of SIGINT; terminating it",
                       file=sys.stderr, flush=True)
