@@ -177,12 +177,12 @@ def _test_raise_after(prog: str) -> int | None:
 # After a node has saved its results, the rest of its teardown (executor, node, context, the
 # interpreter's atexit) is not worth waiting for: once in the CI suite an imu_preintegration
 # that had written everything did not exit within 65 s, and slam_run had to kill it
-_TEARDOWN_LIMIT_S = 15.0
+_TEARDOWN_LIMIT_S = 3.0
 # ... and once an image_projection stuck in teardown for 60 s without the watchdog's message:
 # C code holding the GIL (DDS destruction) starves the watchdog thread. The kernel's alarm
 # needs no GIL: this many seconds after the thread's limit, SIGALRM (default action) ends the
 # process; slam_run reads that exit as "saved, teardown cut short" (runner/nodes.py)
-_TEARDOWN_ALARM_MARGIN_S = 5
+_TEARDOWN_ALARM_MARGIN_S = 2
 
 
 def _arm_teardown_watchdog(prog: str, code: int) -> None:
